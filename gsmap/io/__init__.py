@@ -1,0 +1,1 @@
+"""On-disk formats: map store, anchor store, EXR, PLY, USD, schema validation."""
