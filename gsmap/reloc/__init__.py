@@ -1,0 +1,1 @@
+"""Relocalization: PnP, 2D-3D lifting, the render-and-refine loop, evaluation."""

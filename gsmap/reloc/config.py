@@ -1,0 +1,34 @@
+"""Configuration of `locate` / `eval`, with named presets."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gsmap.config import Config
+
+
+@dataclass(frozen=True)
+class LocateConfig(Config):
+    features: str = "sift+nn"          # pipeline from gsmap.features (extractor+matcher)
+    max_keypoints: int = 4096
+    topk: int = 5                      # retrieved anchors verified by matching + PnP
+    early_accept_inliers: int = 150    # stop verifying candidates once one has this many inliers
+    max_iters: int = 10                # render-and-refine iterations (paper: at most 10)
+    tol_cm: float = 1.0                # stop when the pose moves by at most this ...
+    tol_deg: float = 0.05              # ... and this angle
+    ransac_px: float = 3.0             # RANSAC reprojection threshold (pixels)
+    lift_window_px: int = 3            # depth lookup window for 2D->3D lifting
+    min_inliers: int = 30              # fewer -> failed
+    min_inlier_ratio: float = 0.15     # inliers / lifted matches below this -> failed
+    min_spread: float = 0.08           # inlier bounding-box area / image area below this -> failed
+    max_pos_std_m: float = 0.25        # 1-sigma position uncertainty above this -> failed
+    max_jump_m: float = 0.5            # last iteration moved more than this -> unstable -> failed
+    render_scale: float = 1.0          # render-and-refine resolution relative to the query
+    weights: str | None = None         # folder with third-party weights (superpoint+superglue)
+
+
+PRESETS: dict[str, LocateConfig] = {
+    "default": LocateConfig(),
+    "fast": LocateConfig(topk=3, max_iters=4, max_keypoints=2048, tol_cm=2.0, render_scale=0.75),
+    "accurate": LocateConfig(topk=8, max_iters=10, max_keypoints=8192, tol_cm=0.5, tol_deg=0.02,
+                             ransac_px=2.0),
+}

@@ -1,0 +1,326 @@
+"""`locate`: one monocular RGB image -> `T_world_cam` in the map, or a clear failure.
+
+The loop of design §7 / the paper's Algorithm 3:
+  1. query features once;
+  2. global retrieval of anchors (optionally restricted by a prior position);
+  3. candidates verified by matching + 2D-3D lifting with the anchor depth + PnP;
+  4. render RGB-D of the static map at the current pose, match render<->query,
+     lift with the rendered depth, PnP again; repeat until the pose moves by at
+     most `tol_cm` and `tol_deg`, or `max_iters`;
+  5. refuse (status "failed" with the reason) when the evidence is weak:
+     too few or poorly spread inliers, large covariance, or an unstable loop.
+
+A `LocateSession` holds the map, anchor library and networks, so a warm
+process (eval, --sequence) pays the loading once.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gsmap.errors import InputError
+from gsmap.geometry import invert_T, rotation_angle, rotmat_to_quat
+from gsmap.reloc.config import LocateConfig
+
+SCHEMA_VERSION = 1
+
+
+def keypoint_uniformity(keypoints: np.ndarray, width: int, height: int, grid: int = 4) -> float:
+    """Uniformity of a keypoint set as the paper's Table 1 defines it: one minus the
+    normalised standard deviation (coefficient of variation) of the counts per
+    cell of a grid x grid partition of the image; 1 = perfectly uniform, 0 = all
+    in one place (clamped at 0)."""
+    if len(keypoints) == 0:
+        return 0.0
+    gx = np.clip((keypoints[:, 0] / max(width, 1) * grid).astype(int), 0, grid - 1)
+    gy = np.clip((keypoints[:, 1] / max(height, 1) * grid).astype(int), 0, grid - 1)
+    counts = np.bincount(gy * grid + gx, minlength=grid * grid).astype(float)
+    return float(max(0.0, 1.0 - counts.std() / counts.mean()))
+
+
+def inlier_spread(points2d: np.ndarray, width: int, height: int) -> float:
+    """Fraction of the image covered by the convex hull of the inliers."""
+    if len(points2d) < 3:
+        return 0.0
+    import cv2
+
+    hull = cv2.convexHull(points2d.astype(np.float32).reshape(-1, 1, 2))
+    return float(cv2.contourArea(hull)) / float(width * height)
+
+
+def camera_centre_std(T_cam_world: np.ndarray, covariance: np.ndarray | None) -> float | None:
+    """1-sigma (largest axis) uncertainty of the camera centre from the 6x6
+    covariance of (rotation, translation) of `T_cam_world` (left-perturbed)."""
+    if covariance is None or not np.all(np.isfinite(covariance)):
+        return None
+    R = T_cam_world[:3, :3]
+    t = T_cam_world[:3, 3]
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    J = np.hstack([-R.T @ tx, -R.T])              # dC / d(omega, t)
+    cov_c = J @ covariance @ J.T
+    return float(np.sqrt(max(np.linalg.eigvalsh(cov_c).max(), 0.0)))
+
+
+def pose_delta(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """(camera-centre distance in m, rotation angle in degrees) between two T_cam_world."""
+    Ca = invert_T(T_a)[:3, 3]
+    Cb = invert_T(T_b)[:3, 3]
+    return float(np.linalg.norm(Ca - Cb)), float(np.degrees(rotation_angle(T_a[:3, :3] @ T_b[:3, :3].T)))
+
+
+@dataclass
+class _Estimate:
+    """One 2D-3D solve: its pose and the evidence behind it."""
+
+    T_cam_world: np.ndarray | None
+    matches: int = 0
+    lifted: int = 0
+    inliers: int = 0
+    mean_confidence: float = 0.0
+    uniformity: float = 0.0
+    spread: float = 0.0
+    covariance: np.ndarray | None = None
+    reason: str | None = None
+
+
+@dataclass
+class _Timer:
+    ms: dict[str, float] = field(default_factory=dict)
+
+    def add(self, stage: str, t0: float) -> None:
+        self.ms[stage] = self.ms.get(stage, 0.0) + (time.perf_counter() - t0) * 1000.0
+
+
+def scaled_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
+    """K of an image resized from (w, h) to (w', h') (pixel centres at integers)."""
+    sx = to_size[0] / from_size[0]
+    sy = to_size[1] / from_size[1]
+    K2 = np.array(K, dtype=np.float64).copy()
+    K2[0, 0] *= sx
+    K2[1, 1] *= sy
+    # centre of pixel 0 at 0: u' + 0.5 = (u + 0.5) * s
+    K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K2
+
+
+class LocateSession:
+    """Map + anchor library + feature pipeline, loaded once."""
+
+    def __init__(self, map_dir: str | Path, config: LocateConfig | None = None):
+        from gsmap.anchors.store import AnchorLibrary
+        from gsmap.features import get_pipeline
+        from gsmap.io.map_store import load_map
+
+        self.config = config or LocateConfig()
+        self.map_dir = Path(map_dir)
+        t0 = time.perf_counter()
+        self.map = load_map(self.map_dir)
+        self.library = AnchorLibrary.load(self.map_dir)
+        weights = Path(self.config.weights) if self.config.weights else None
+        self.extractor, self.matcher = get_pipeline(
+            self.config.features, weights=weights, max_keypoints=self.config.max_keypoints
+        )
+        cam = self.map.manifest["camera"]
+        self.K_map = np.array(cam["K"], dtype=np.float64)
+        self.size_map = (int(cam["width"]), int(cam["height"]))
+        self.load_ms = (time.perf_counter() - t0) * 1000.0
+
+    # -- pieces -----------------------------------------------------------------
+    def _solve(self, fq, fr, depth: np.ndarray, K_r: np.ndarray, T_world_cam_r: np.ndarray,
+               K_q: np.ndarray, size_q: tuple[int, int], timer: _Timer,
+               init_T_cam_world: np.ndarray | None = None) -> _Estimate:
+        """Match query features `fq` to reference features `fr` (anchor or render), lift
+        the reference keypoints with its depth, PnP for the query pose."""
+        from gsmap.reloc.lifting import lift_keypoints
+        from gsmap.reloc.pnp import estimate_pose_pnp
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        m = self.matcher.match(fq, fr)
+        timer.add("match", t0)
+        est = _Estimate(None, matches=len(m.idx0))
+        if len(m.idx0) < cfg.min_inliers:
+            est.reason = f"only {len(m.idx0)} matches"
+            return est
+        est.mean_confidence = float(np.mean(m.confidence))
+        p3d, valid = lift_keypoints(fr.keypoints[m.idx1], depth, K_r, T_world_cam_r, window_px=cfg.lift_window_px)
+        est.lifted = int(valid.sum())
+        if est.lifted < cfg.min_inliers:
+            est.reason = f"only {est.lifted} matches with valid map depth"
+            return est
+        p2d = fq.keypoints[m.idx0][valid]
+        t0 = time.perf_counter()
+        res = estimate_pose_pnp(p2d, p3d[valid], K_q, size_q[0], size_q[1], max_error_px=cfg.ransac_px,
+                                min_inliers=cfg.min_inliers, refine=True, init_T_cam_world=init_T_cam_world)
+        timer.add("pnp", t0)
+        if not res.success:
+            est.reason = res.reason or "PnP failed"
+            return est
+        inl = p2d[res.inlier_mask]
+        est.T_cam_world = res.T_cam_world
+        est.inliers = int(res.num_inliers)
+        est.covariance = res.covariance
+        est.uniformity = keypoint_uniformity(inl, *size_q)
+        est.spread = inlier_spread(inl, *size_q)
+        return est
+
+    def _render(self, T_cam_world: np.ndarray, K_q: np.ndarray, size_q: tuple[int, int], timer: _Timer):
+        from gsmap.anchors.render import render_static_rgbd
+
+        s = self.config.render_scale
+        size_r = (max(16, int(round(size_q[0] * s))), max(16, int(round(size_q[1] * s))))
+        K_r = scaled_intrinsics(K_q, size_q, size_r) if size_r != size_q else K_q
+        t0 = time.perf_counter()
+        rgb, depth, _alpha = render_static_rgbd(self.map, K_r, T_cam_world, size_r[0], size_r[1])
+        timer.add("render", t0)
+        return rgb, depth, K_r
+
+    def _check(self, est: _Estimate, size_q: tuple[int, int]) -> str | None:
+        """Why this estimate must not be trusted (None if it can be)."""
+        cfg = self.config
+        if est.T_cam_world is None:
+            return est.reason or "no pose"
+        if est.inliers < cfg.min_inliers:
+            return f"too few inliers ({est.inliers} < {cfg.min_inliers})"
+        if est.lifted and est.inliers / est.lifted < cfg.min_inlier_ratio:
+            return f"inlier ratio {est.inliers / est.lifted:.2f} below {cfg.min_inlier_ratio}"
+        if est.spread < cfg.min_spread:
+            return f"inliers poorly spread (cover {100 * est.spread:.1f}% of the image)"
+        std = camera_centre_std(est.T_cam_world, est.covariance)
+        if std is not None and std > cfg.max_pos_std_m:
+            return f"position uncertainty {100 * std:.1f} cm too large"
+        return None
+
+    # -- the loop ---------------------------------------------------------------
+    def locate(self, image: np.ndarray, *, K: np.ndarray | None = None, prior_xyz: np.ndarray | None = None,
+               prior_radius: float | None = None, query_name: str = "query") -> dict[str, Any]:
+        """Localize one image [H,W,3] float32 RGB in [0,1]. Returns the result dict
+        (schemas/locate_result.schema.json); status "failed" says why."""
+        cfg = self.config
+        timer = _Timer()
+        t_start = time.perf_counter()
+        h, w = image.shape[:2]
+        size_q = (w, h)
+        if K is None:
+            K = self.K_map if size_q == self.size_map else scaled_intrinsics(self.K_map, self.size_map, size_q)
+        K = np.asarray(K, dtype=np.float64)
+        result: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "query": query_name, "status": "failed",
+                                  "reason": None, "T_world_cam": None, "retrieved": [], "iterations": [],
+                                  "image_size": [w, h], "K": K.tolist(), "features": cfg.features}
+
+        t0 = time.perf_counter()
+        fq = self.extractor.extract(image)
+        timer.add("extract", t0)
+        if len(fq.keypoints) < cfg.min_inliers:
+            return self._finish(result, timer, t_start, reason=f"only {len(fq.keypoints)} keypoints in the query")
+
+        t0 = time.perf_counter()
+        gd = self.library.global_descriptor(fq)
+        cands = self.library.retrieve(gd, cfg.topk, prior_xyz=prior_xyz, radius=prior_radius)
+        timer.add("retrieval", t0)
+        if not cands:
+            return self._finish(result, timer, t_start, reason="no anchor within the prior radius")
+
+        # Verify candidates: the one with most PnP inliers wins.
+        best: _Estimate | None = None
+        best_anchor = None
+        for idx, score in cands:
+            a = self.library.anchors[idx]
+            t0 = time.perf_counter()
+            fa = self.library.features(self.extractor.name, a.name)
+            depth_a = self.library.depth(a.name)
+            timer.add("load_anchor", t0)
+            est = self._solve(fq, fa, depth_a, np.asarray(a.K), np.asarray(a.T_world_cam), K, size_q, timer)
+            result["retrieved"].append({"anchor": a.name, "score": float(score), "matches": est.matches,
+                                        "inliers": est.inliers})
+            if est.T_cam_world is not None and (best is None or est.inliers > best.inliers):
+                best, best_anchor = est, a.name
+            if best is not None and best.inliers >= cfg.early_accept_inliers:
+                break
+        if best is None:
+            reasons = "; ".join(sorted({r["anchor"] + ": no pose" for r in result["retrieved"]}))[:200]
+            return self._finish(result, timer, t_start, reason=f"no retrieved anchor gave a pose ({reasons})")
+        result["iterations"].append(self._row(0, f"anchor:{best_anchor}", best, None))
+
+        # Render-and-refine.
+        T = best.T_cam_world
+        current = best
+        converged = False
+        last_delta = (np.inf, np.inf)
+        for it in range(1, cfg.max_iters + 1):
+            rgb, depth, K_r = self._render(T, K, size_q, timer)
+            t0 = time.perf_counter()
+            fr = self.extractor.extract(rgb)
+            timer.add("extract", t0)
+            est = self._solve(fq, fr, depth, K_r, invert_T(T), K, size_q, timer, init_T_cam_world=T)
+            if est.T_cam_world is None:
+                result["iterations"].append(self._row(it, "render", est, None))
+                break  # keep the previous estimate; it is checked below
+            last_delta = pose_delta(est.T_cam_world, T)
+            result["iterations"].append(self._row(it, "render", est, last_delta))
+            T, current = est.T_cam_world, est
+            if last_delta[0] <= cfg.tol_cm / 100.0 and last_delta[1] <= cfg.tol_deg:
+                converged = True
+                break
+
+        reason = self._check(current, size_q)
+        if reason is None and not converged and last_delta[0] > cfg.max_jump_m:
+            reason = f"unstable: the last iteration moved the camera by {100 * last_delta[0]:.1f} cm"
+        if reason is None and not converged and len(result["iterations"]) <= 1:
+            reason = "render-and-refine found no consistent pose"
+        result["converged"] = converged
+        if reason is not None:
+            return self._finish(result, timer, t_start, reason=reason)
+        T_world_cam = invert_T(T)
+        result.update({
+            "status": "localized",
+            "T_world_cam": T_world_cam.tolist(),
+            "quaternion_wxyz": rotmat_to_quat(T_world_cam[:3, :3]).tolist(),
+            "translation": T_world_cam[:3, 3].tolist(),
+            "camera_centre": T_world_cam[:3, 3].tolist(),
+            "inliers": current.inliers,
+            "covariance": current.covariance.tolist() if current.covariance is not None else None,
+            "position_std_m": camera_centre_std(T, current.covariance),
+        })
+        return self._finish(result, timer, t_start, reason=None)
+
+    @staticmethod
+    def _row(it: int, source: str, est: _Estimate, delta: tuple[float, float] | None) -> dict[str, Any]:
+        return {"iter": it, "source": source, "matches": est.matches, "lifted": est.lifted,
+                "inliers": est.inliers, "mean_confidence": round(est.mean_confidence, 4),
+                "uniformity": round(est.uniformity, 4), "spread": round(est.spread, 4),
+                "delta_t_m": None if delta is None else delta[0],
+                "delta_r_deg": None if delta is None else delta[1], "note": est.reason}
+
+    def _finish(self, result: dict, timer: _Timer, t_start: float, reason: str | None) -> dict:
+        if reason is not None:
+            result["status"] = "failed"
+            result["reason"] = reason
+            result["T_world_cam"] = None
+        timer.ms["total"] = (time.perf_counter() - t_start) * 1000.0
+        result["timings_ms"] = {k: round(v, 2) for k, v in timer.ms.items()}
+        result["num_iterations"] = max(0, len(result["iterations"]) - 1)
+        return result
+
+
+def locate(map_dir: str | Path, query_path: str | Path, config: LocateConfig | None = None, *,
+           K: np.ndarray | None = None, prior_xyz: np.ndarray | None = None,
+           prior_radius: float | None = None) -> dict[str, Any]:
+    """Library entry of `gsmap locate`: load the map, localize one image file."""
+    from gsmap.io.images import read_rgb
+
+    query_path = Path(query_path)
+    image = read_rgb(query_path)
+    if min(image.shape[:2]) < 16:
+        raise InputError(f"image too small ({image.shape[1]}x{image.shape[0]}) to localize", query_path)
+    if image.shape[0] * image.shape[1] > 40_000_000:
+        raise InputError(f"image too large ({image.shape[1]}x{image.shape[0]}); resize it below 40 Mpx", query_path)
+    session = LocateSession(map_dir, config)
+    res = session.locate(image, K=K, prior_xyz=prior_xyz, prior_radius=prior_radius, query_name=str(query_path))
+    res["timings_ms"]["load"] = round(session.load_ms, 2)
+    return res
