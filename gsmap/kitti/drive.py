@@ -70,6 +70,10 @@ class Drive:
     gnss_origin: tuple[float, float, float] | None = None   # (lat, lon, alt) of the world origin
     gt_dir: Path | None = None           # synthetic drives: gt/ folder with depth etc.
     camera: str = "image_02"
+    # additions (readers fill them; all optional):
+    pose_source: str | None = None       # "oxts", "poses.txt" (odometry) or the external trajectory file
+    sequence: str | None = None          # tracking / odometry sequence id
+    T_cam_lidar: np.ndarray | None = None     # [4,4] Velodyne -> camera (same for every frame)
 
     def __len__(self) -> int:
         return len(self.frames)
