@@ -8,7 +8,7 @@ import click
 from gsmap_cli.common import verbosity
 
 
-def _frames(text: str | None) -> tuple[int, int] | None:
+def _frames(_ctx, _param, text: str | None) -> tuple[int, int] | None:
     if text is None:
         return None
     a, sep, b = text.partition(":")
@@ -29,18 +29,18 @@ def export() -> None:
 @export.command("usd")
 @click.argument("map_dir", type=click.Path(path_type=Path))
 @click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--frames", default=None, help="Frame range A:B (half-open) for the time samples; default: the whole drive.")
+@click.option("--frames", default=None, callback=_frames, help="Frame range A:B (half-open) for the time samples; default: the whole drive.")
 @click.option("--half", is_flag=True, help="Store the splat attributes as half floats (about half the size).")
 @click.option("--points", is_flag=True, help="Also write a coloured UsdGeom.Points preview.")
 @verbosity
-def export_usd_cmd(map_dir: Path, out: Path, frames: str | None, half: bool, points: bool) -> None:
+def export_usd_cmd(map_dir: Path, out: Path, frames: tuple[int, int] | None, half: bool, points: bool) -> None:
     """MAP -> OUT.usda|.usdc|.usdz: Gaussian splat prims (UsdVol.ParticleField3DGaussianSplat),
     rigid objects with time-sampled transforms, the sky as a DomeLight, anchors as cameras."""
     import logging
 
     from gsmap.io.usd import export_usd
 
-    path = export_usd(map_dir, out, frames=_frames(frames), half=half, points=points)
+    path = export_usd(map_dir, out, frames=frames, half=half, points=points)
     logging.getLogger("gsmap").info("wrote %s", path)
     click.echo(str(path))
 

@@ -1,11 +1,10 @@
-"""Tiny synthetic maps built through save_map with random tensors."""
+"""Tiny synthetic maps built through save_map with random tensors (shared by tests/io)."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 import torch
 
 from gsmap.geometry import make_T, so3_exp
@@ -72,18 +71,3 @@ def make_map(root: Path, *, n_bg: int = 200, deg: int = 3, rigid: bool = True, s
                                                                    "index": {"descriptor": "netvlad"}}))
     return root
 
-
-@pytest.fixture
-def tiny_map(tmp_path) -> Path:
-    return make_map(tmp_path / "map")
-
-
-@pytest.fixture
-def map_factory(tmp_path):
-    counter = {"i": 0}
-
-    def _make(**kw) -> Path:
-        counter["i"] += 1
-        return make_map(tmp_path / f"map{counter['i']}", **kw)
-
-    return _make
