@@ -1,6 +1,7 @@
 """KITTI calibration files (raw, tracking, odometry) -> one `CameraCalib`.
 
-The calibration chain is applied here once (design §4). Decomposition of a
+The calibration chain is applied here once (design §4); its rotations are
+projected onto SO(3) (KITTI prints 7 digits), which moves them by ~1e-7. Decomposition of a
 rectified projection matrix: P_rect_0x = K [I | t] with t = K^-1 P[:, 3], so
 T_camx_rect0 is a pure translation by t. KITTI's devkit keeps only
 t_x = P[0,3] / P[0,0]; the full K^-1 form makes K @ T_camx_rect0 reproduce P
@@ -17,7 +18,7 @@ import numpy as np
 
 from gsmap.errors import InputError
 from gsmap.geometry import make_T
-from gsmap.kitti.text import check_rotation, parse_numbers, read_text
+from gsmap.kitti.text import as_rotation, parse_numbers, read_text
 
 
 @dataclass(frozen=True)
@@ -90,7 +91,7 @@ def camera_from_P(P: np.ndarray, path: str | Path, key: str) -> tuple[np.ndarray
 
 
 def rigid(R: np.ndarray, t: np.ndarray, path: str | Path, what: str) -> np.ndarray:
-    check_rotation(R, path, what)
+    R = as_rotation(R, path, what)
     if np.abs(t).max() > 1e3:
         raise InputError(f"{what}: translation {np.abs(t).max():.3g} m is implausible for a sensor rig", path)
     return make_T(R, t)
@@ -109,8 +110,7 @@ def read_raw_calib(day_dir: str | Path, cam: int) -> CameraCalib:
     c2c = read_calib_file(p_c2c)
     key = f"P_rect_0{cam}"
     K, T_cam_rect0 = camera_from_P(calib_matrix(c2c, key, (3, 4), p_c2c), p_c2c, key)
-    R_rect = calib_matrix(c2c, "R_rect_00", (3, 3), p_c2c)
-    check_rotation(R_rect, p_c2c, "R_rect_00")
+    R_rect = as_rotation(calib_matrix(c2c, "R_rect_00", (3, 3), p_c2c), p_c2c, "R_rect_00")
     v2c = read_calib_file(p_v2c)
     T_cam0_velo = rigid(calib_matrix(v2c, "R", (3, 3), p_v2c), calib_matrix(v2c, "T", (3,), p_v2c), p_v2c,
                         "velo->cam R")
@@ -130,8 +130,7 @@ def read_tracking_calib(path: str | Path, cam: int, *, need_imu: bool) -> Camera
     c = read_calib_file(path)
     key = f"P{cam}"
     K, T_cam_rect0 = camera_from_P(calib_matrix(c, key, (3, 4), path), path, key)
-    R_rect = calib_matrix(c, ("R_rect", "R0_rect"), (3, 3), path)
-    check_rotation(R_rect, path, "R_rect")
+    R_rect = as_rotation(calib_matrix(c, ("R_rect", "R0_rect"), (3, 3), path), path, "R_rect")
     Tr = calib_matrix(c, ("Tr_velo_cam", "Tr_velo_to_cam"), (3, 4), path)
     T_cam_velo = T_cam_rect0 @ make_T(R_rect, np.zeros(3)) @ rigid(Tr[:, :3], Tr[:, 3], path, "Tr_velo_cam")
     T_velo_imu = None

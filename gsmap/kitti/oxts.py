@@ -114,7 +114,7 @@ def mercator_origin(lat: float, lon: float, alt: float, roll: float = 0.0, pitch
 def format_oxts_line(values: np.ndarray) -> str:
     """30 values -> one OXTS line (lat/lon with 12 decimals: 1e-12 deg is 0.1 um)."""
     v = np.asarray(values, dtype=np.float64).reshape(30)
-    parts = [f"{v[0]:.12f}", f"{v[1]:.12f}"] + [f"{x:.10g}" for x in v[2:25]] + [str(int(x)) for x in v[25:]]
+    parts = [f"{v[0]:.12f}", f"{v[1]:.12f}"] + [f"{x:.15g}" for x in v[2:25]] + [str(int(x)) for x in v[25:]]
     return " ".join(parts)
 
 
@@ -125,8 +125,9 @@ _STAMP = re.compile(r"(\d{4})-(\d{2})-(\d{2})[ T](\d{2}):(\d{2}):(\d{2}(?:\.\d+)
 
 def parse_timestamps_text(text: str, path: str | Path) -> np.ndarray:
     """KITTI raw 'YYYY-MM-DD HH:MM:SS.fffffffff' lines, or plain seconds (odometry times.txt)
-    -> [N] float64 seconds (absolute within the day for the raw form)."""
+    -> [N] float64 seconds (the raw form: since midnight of the first line's day)."""
     out: list[float] = []
+    day0: int | None = None
     for lineno, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
         if not s:
@@ -137,9 +138,10 @@ def parse_timestamps_text(text: str, path: str | Path) -> np.ndarray:
             sec = float(m.group(6))
             if not (1 <= mo <= 12 and 1 <= d <= 31 and hh < 24 and mm < 60 and sec < 61):
                 raise InputError(f"line {lineno}: invalid date/time {s!r}", path)
-            # days since an epoch via a proleptic count is enough for differences across midnight
+            # seconds since midnight of the first line's day: small numbers keep float64 at ns precision
             days = _days_from_civil(y, mo, d)
-            out.append(days * 86400.0 + hh * 3600.0 + mm * 60.0 + sec)
+            day0 = days if day0 is None else day0
+            out.append((days - day0) * 86400.0 + hh * 3600.0 + mm * 60.0 + sec)
         else:
             toks = s.split()
             if len(toks) != 1:

@@ -101,12 +101,23 @@ def check_rotation(R: np.ndarray, path: str | Path, what: str, tol: float = 1e-3
         raise InputError(f"{what} is not a rotation matrix (|R^T R - I| = {err:.3g}, det = {det:.4g})", path)
 
 
+def as_rotation(R: np.ndarray, path: str | Path, what: str, tol: float = 1e-3) -> np.ndarray:
+    """Check a 3x3 block (`check_rotation`) and return the nearest rotation (SVD).
+
+    KITTI's 7-digit matrices are orthonormal only to ~1e-7; projecting once makes
+    every later inverse-by-transpose exact (frame 0 of a drive is exactly I).
+    """
+    check_rotation(R, path, what, tol)
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt  # det(R) ~ 1 was checked, so this is a proper rotation
+
+
 def rows_to_T(rows: np.ndarray, path: str | Path, what: str = "pose") -> np.ndarray:
     """[N,12] row-major 3x4 -> [N,4,4], each rotation block checked."""
     T = np.tile(np.eye(4), (len(rows), 1, 1))
     T[:, :3, :4] = rows.reshape(-1, 3, 4)
     for i, Ti in enumerate(T):
-        check_rotation(Ti[:3, :3], path, f"{what} on row {i + 1}")
+        Ti[:3, :3] = as_rotation(Ti[:3, :3], path, f"{what} on row {i + 1}")
     return T
 
 
