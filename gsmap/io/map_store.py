@@ -125,7 +125,8 @@ def check_node_tensors(node_type: str, tensors: dict[str, torch.Tensor]) -> list
     for k, x in tensors.items():
         if not isinstance(x, torch.Tensor):
             p.append(f"{k!r} is not a tensor")
-        elif x.is_floating_point() and x.numel() and not bool(torch.isfinite(x).all()):
+        # a finite sum implies finite entries (NaN/inf propagate); full check only if not
+        elif x.is_floating_point() and x.numel() and not bool(torch.isfinite(x.sum())) and not bool(torch.isfinite(x).all()):
             p.append(f"tensor {k!r} contains NaN or inf")
     return p
 
@@ -221,7 +222,9 @@ def read_manifest(map_dir: str | Path) -> dict:
     if not mpath.is_file():
         raise InputError("not a gsmap map: map.json is missing", root, hint="build one with `gsmap build`")
     try:
-        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+        manifest = json.loads(mpath.read_bytes().decode("utf-8"))
+    except OSError as e:
+        raise InputError(f"cannot read map.json ({e.strerror or e})", mpath) from None
     except UnicodeDecodeError:
         raise InputError("map.json is not UTF-8 text", mpath) from None
     except json.JSONDecodeError as e:
@@ -245,7 +248,10 @@ def _load_node(root: Path, entry: dict, mpath: Path, verify: bool) -> NodeData:
     path = safe_child(root, rel, manifest=mpath)
     if not path.is_file():
         raise InputError(f"node file {rel!r} is not a regular file", mpath)
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise InputError(f"cannot read node file ({e.strerror or e})", path) from None
     if verify:
         import hashlib
 

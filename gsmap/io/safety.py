@@ -34,11 +34,13 @@ def safe_child(root: str | Path, rel: str, *, manifest: str | Path | None = None
         raise InputError(f"absolute path {rel!r} is not allowed; paths must be relative to the folder", where)
     if ".." in PurePosixPath(rel).parts:
         raise InputError(f"path {rel!r} contains '..'; paths must stay inside the folder", where)
-    root_real = Path(root).resolve()
-    target = Path(root) / rel
-    real = target.resolve()
-    if not real.is_relative_to(root_real):
-        raise InputError(f"{rel!r} points outside the folder (to {real}); symlinks out of the folder are refused", where)
-    if must_exist and not real.exists():
-        raise InputError(f"file {rel!r} named in the manifest is missing", where)
+    try:
+        root_real = Path(root).resolve()
+        real = (Path(root) / rel).resolve()
+        if not real.is_relative_to(root_real):
+            raise InputError(f"{rel!r} points outside the folder (to {real}); symlinks out of the folder are refused", where)
+        if must_exist and not real.exists():
+            raise InputError(f"file {rel!r} named in the manifest is missing", where)
+    except OSError as e:  # name too long, symlink loop, permission denied
+        raise InputError(f"cannot resolve {rel[:80]!r} ({e.strerror or e})", where) from None
     return real

@@ -77,11 +77,11 @@ def _splat_arrays(p: dict[str, torch.Tensor], half: bool) -> dict[str, np.ndarra
     """Raw params -> what the splat schema stores (linear scales and opacities, xyzw quats)."""
     dt = np.float16 if half else np.float32
     return {
-        "positions": p["means"].detach().cpu().numpy().astype(dt),
-        "orientations": _xyzw(p["quats"].detach().cpu().numpy()).astype(dt),
-        "scales": torch.exp(p["log_scales"]).detach().cpu().numpy().astype(dt),
-        "opacities": torch.sigmoid(p["opacity_logits"]).detach().cpu().numpy().astype(dt),
-        "sh": np.ascontiguousarray(p["sh"].detach().cpu().numpy().reshape(-1, 3)).astype(dt),
+        "positions": p["means"].detach().cpu().numpy().astype(dt, copy=False),
+        "orientations": _xyzw(p["quats"].detach().cpu().numpy()).astype(dt, copy=False),
+        "scales": torch.exp(p["log_scales"]).detach().cpu().numpy().astype(dt, copy=False),
+        "opacities": torch.sigmoid(p["opacity_logits"]).detach().cpu().numpy().astype(dt, copy=False),
+        "sh": np.ascontiguousarray(p["sh"].detach().cpu().numpy().reshape(-1, 3)).astype(dt, copy=False),
         "deg": int(round(np.sqrt(p["sh"].shape[1]))) - 1,
     }
 
@@ -110,10 +110,10 @@ def _define_splat(stage, path: str, a: dict, half: bool):
         sp.CreateOpacitiesAttr().Set(Vt.FloatArray.FromNumpy(a["opacities"]))
         sp.CreateRadianceSphericalHarmonicsCoefficientsAttr().Set(Vt.Vec3fArray.FromNumpy(a["sh"]))
     sp.CreateRadianceSphericalHarmonicsDegreeAttr().Set(a["deg"])
-    pos = a["positions"].astype(np.float32)
+    pos = a["positions"].astype(np.float32, copy=False)
     if len(pos):
         # 3 sigma of the largest axis bounds each Gaussian's support
-        r = 3.0 * a["scales"].astype(np.float32).max(axis=1, keepdims=True)
+        r = 3.0 * a["scales"].astype(np.float32, copy=False).max(axis=1, keepdims=True)
         lo, hi = (pos - r).min(axis=0), (pos + r).max(axis=0)
         sp.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
     return sp

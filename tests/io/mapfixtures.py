@@ -71,3 +71,13 @@ def make_map(root: Path, *, n_bg: int = 200, deg: int = 3, rigid: bool = True, s
                                                                    "index": {"descriptor": "netvlad"}}))
     return root
 
+
+
+def run_cli(argv: list[str], capsys) -> tuple[int, str]:
+    """Run `gsmap ARGV` in-process (as the console script does); returns (exit code, stderr)."""
+    from gsmap_cli.common import run_guarded
+    from gsmap_cli.main import cli
+
+    capsys.readouterr()
+    rc = run_guarded(cli, [str(a) for a in argv])
+    return rc, capsys.readouterr().err

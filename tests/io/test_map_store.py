@@ -3,8 +3,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +16,7 @@ from gsmap.io.map_store import (NodeData, load_gaussians, load_map, node_pose_at
                                 save_map, summarize_map)
 from gsmap.io.sh import sh_basis
 
-from mapfixtures import gaussian_tensors, make_map
+from mapfixtures import gaussian_tensors, make_map, run_cli
 
 
 def _edit_manifest(root: Path, fn) -> None:
@@ -185,12 +183,11 @@ def test_count_mismatch_refused(tiny_map):
     _refused(tiny_map, "holds 200 Gaussians, map.json says 7")
 
 
-def test_cli_refuses_hostile_map_with_one_line(tiny_map, tmp_path):
+def test_cli_refuses_hostile_map_with_one_line(tiny_map, tmp_path, capsys):
     _edit_manifest(tiny_map, lambda m: m["nodes"][0].update(file="../../etc/passwd"))
-    r = subprocess.run([sys.executable, "-m", "gsmap_cli.main", "export", "ply", str(tiny_map), str(tmp_path / "o.ply")],
-                       capture_output=True, text=True)
-    assert r.returncode == 2, r.stderr
-    assert r.stderr.count("\n") == 1 and "'..'" in r.stderr and "map.json" in r.stderr
+    rc, err = run_cli(["export", "ply", tiny_map, tmp_path / "o.ply"], capsys)
+    assert rc == 2, err
+    assert err.count("\n") == 1 and "'..'" in err and "map.json" in err
     assert not (tmp_path / "o.ply").exists()
 
 
@@ -256,3 +253,79 @@ def test_deformation_evaluator_plugs_in(tiny_map):
     assert torch.equal(d["means"][-20:], torch.full((20, 3), 4.0))
     with pytest.raises(ValueError):
         register_evaluator("rigid", ev)
+
+
+# ------------------------------------------------------------------ fuzzing: only InputError, never a crash
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_JSON = st.recursive(st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=False) | st.text(max_size=300),
+                     lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4), max_leaves=8)
+
+
+def _paths(d):
+    if isinstance(d, dict):
+        yield ()
+        for k, v in d.items():
+            for p in _paths(v):
+                yield (k,) + p
+    elif isinstance(d, list):
+        yield ()
+        for i, v in enumerate(d):
+            for p in _paths(v):
+                yield (i,) + p
+    else:
+        yield ()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzzed_manifest_values_give_input_error(tmp_path_factory, data):
+    import shutil
+
+    base = tmp_path_factory.getbasetemp() / "fuzz_base"
+    if not base.exists():
+        make_map(base, n_bg=20, deformable=False, anchors=False)
+    root = tmp_path_factory.mktemp("fz")
+    shutil.rmtree(root)
+    shutil.copytree(base, root, symlinks=True)
+    man = json.loads((root / "map.json").read_text())
+    paths = [p for p in _paths(man) if p]
+    path = data.draw(st.sampled_from(paths))
+    action = data.draw(st.sampled_from(["replace", "delete"]))
+    parent = man
+    for k in path[:-1]:
+        parent = parent[k]
+    if action == "delete":
+        del parent[path[-1]]
+    else:
+        parent[path[-1]] = data.draw(_JSON)
+    (root / "map.json").write_text(json.dumps(man))
+    try:
+        load_map(root)
+    except InputError as e:
+        assert "\n" not in e.line()
+
+
+@settings(max_examples=40, deadline=None)
+@given(cut=st.integers(0, 2000), flip=st.integers(0, 2000))
+def test_fuzzed_node_bytes_give_input_error(tmp_path_factory, cut, flip):
+    import shutil
+
+    base = tmp_path_factory.getbasetemp() / "fuzz_base2"
+    if not base.exists():
+        make_map(base, n_bg=20, rigid=False, deformable=False, sky=False, anchors=False)
+    root = tmp_path_factory.mktemp("fzb")
+    shutil.rmtree(root)
+    shutil.copytree(base, root)
+    f = root / "nodes" / "background.safetensors"
+    b = bytearray(f.read_bytes())
+    b[flip % len(b)] ^= 0x5A
+    b = b[: max(0, len(b) - cut)]
+    f.write_bytes(bytes(b))
+    _edit_manifest(root, lambda m: m["nodes"][0].__setitem__("sha256", sha256_file(f)))
+    try:
+        load_map(root)
+    except InputError as e:
+        assert "background.safetensors" in e.line()

@@ -1,8 +1,6 @@
 """Standard 3DGS PLY: exact round trip, layout, refusal of broken files."""
 from __future__ import annotations
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -12,7 +10,7 @@ from gsmap.errors import InputError
 from gsmap.io.map_store import load_map
 from gsmap.io.ply import export_ply, import_ply, ply_property_names, read_gaussians_ply, write_gaussians_ply
 
-from mapfixtures import gaussian_tensors
+from mapfixtures import gaussian_tensors, run_cli
 
 
 def test_round_trip_export_import_export_is_byte_identical(tiny_map, tmp_path):
@@ -67,14 +65,13 @@ def _strip_property(src, dst, prop: str) -> None:
     assert p["means"].shape[0] == len(arr)
 
 
-def test_missing_property_refused_with_clear_message(tiny_map, tmp_path):
+def test_missing_property_refused_with_clear_message(tiny_map, tmp_path, capsys):
     export_ply(tiny_map, tmp_path / "a.ply")
     _strip_property(tmp_path / "a.ply", tmp_path / "b.ply", "opacity")
     with pytest.raises(InputError, match="lacks property opacity"):
         read_gaussians_ply(tmp_path / "b.ply")
-    r = subprocess.run([sys.executable, "-m", "gsmap_cli.main", "import", "ply", str(tmp_path / "b.ply"),
-                        "-o", str(tmp_path / "m")], capture_output=True, text=True)
-    assert r.returncode == 2 and "b.ply" in r.stderr and "opacity" in r.stderr and r.stderr.count("\n") == 1
+    rc, err = run_cli(["import", "ply", tmp_path / "b.ply", "-o", tmp_path / "m"], capsys)
+    assert rc == 2 and "b.ply" in err and "opacity" in err and err.count("\n") == 1
     assert not (tmp_path / "m").exists()
     _strip_property(tmp_path / "a.ply", tmp_path / "c.ply", "f_rest_44")
     with pytest.raises(InputError, match="f_rest"):

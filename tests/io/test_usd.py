@@ -18,7 +18,7 @@ from gsmap.io.cubemap import sample_cubemap  # noqa: E402
 from gsmap.io.map_store import load_map, node_params_at  # noqa: E402
 from gsmap.io.usd import FLIP, export_usd, read_splat, usd_matrix_to_T  # noqa: E402
 
-from mapfixtures import make_map  # noqa: E402
+from mapfixtures import make_map, run_cli  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -197,12 +197,10 @@ def test_stage_opens_without_errors_or_warnings(exported):
     assert [e.GetMessage() for e in errors] == []
 
 
-def test_cli_export_usd(exported, tmp_path):
+def test_cli_export_usd(exported, tmp_path, capsys):
     root, _ = exported
-    r = subprocess.run([sys.executable, "-m", "gsmap_cli.main", "export", "usd", str(root), str(tmp_path / "c.usda"),
-                        "--frames", "0:3", "--half", "--quiet"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    rc, err = run_cli(["export", "usd", root, tmp_path / "c.usda", "--frames", "0:3", "--half", "--quiet"], capsys)
+    assert rc == 0, err
     assert Usd.Stage.Open(str(tmp_path / "c.usda")).GetEndTimeCode() == 2
-    r = subprocess.run([sys.executable, "-m", "gsmap_cli.main", "export", "usd", str(root), str(tmp_path / "d.usda"),
-                        "--frames", "5:2"], capture_output=True, text=True)
-    assert r.returncode == 2 and "--frames" in r.stderr
+    rc, err = run_cli(["export", "usd", root, tmp_path / "d.usda", "--frames", "5:2"], capsys)
+    assert rc == 2 and "--frames" in err
