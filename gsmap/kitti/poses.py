@@ -37,7 +37,8 @@ def parse_tum_poses(text: str, path: str | Path) -> tuple[np.ndarray, np.ndarray
     """(timestamps [N], T_world_cam [N,4,4]) from TUM lines."""
     rows = numeric_rows(text, path, 8, comments="#", what="poses")
     q_xyzw = rows[:, 4:8]
-    n = np.linalg.norm(q_xyzw, axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):   # 1e308 components: inf norm, refused below
+        n = np.linalg.norm(q_xyzw, axis=1)
     if np.any(~(np.abs(n - 1.0) < 1e-2)):
         i = int(np.argmax(~(np.abs(n - 1.0) < 1e-2)))
         raise InputError(f"line {i + 1}: quaternion norm {n[i]:.4g} is not 1", path)
