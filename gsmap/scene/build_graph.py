@@ -1,0 +1,191 @@
+"""Initial scene graph of a drive: which instances get their own node, the
+points each node starts from, and the sky."""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gsmap.geometry import invert_T
+from gsmap.kitti.drive import Drive, Instance
+from gsmap.scene.deformable import DeformableNode
+from gsmap.scene.gaussians import GaussianSet, knn_scales
+from gsmap.scene.graph import SceneGraph
+from gsmap.scene.init_points import (INITIALISERS, Box, InitPoints, InitSettings, add_extra_points, colour_points,
+                                     in_boxes, points_from_file, project, voxel_downsample)
+from gsmap.scene.nodes import BackgroundNode
+from gsmap.scene.rigid import RigidNode
+from gsmap.scene.sky import SkyNode
+
+log = logging.getLogger("gsmap.scene")
+
+
+@dataclass(frozen=True)
+class GraphSettings:
+    init: str = "auto"                 # auto | lidar | triangulated | ply
+    init_points: str | None = None     # point cloud file for init=ply/triangulated
+    rigid_nodes: bool = True
+    deformable_nodes: bool = True
+    min_path: float = 1.0              # m: vehicles moving less stay in the background
+    object_voxel: float = 0.05
+    object_max_points: int = 6000
+    sky_resolution: int = 64
+    sh_degree: int = 3
+    init_opacity: float = 0.1
+    smpl_model: str | None = None      # SMPL-format .npz
+    smpl_params: str | None = None     # folder of <instance_id>.npz body parameters
+
+
+def dynamic_instances(drive: Drive, s: GraphSettings) -> tuple[list[Instance], list[Instance]]:
+    """(rigid, non-rigid): moving vehicles (path > min_path) and people seen in >= 2 frames."""
+    rigid, nonrigid = [], []
+    for inst in drive.instances:
+        if len(inst.T_world_obj) < 2:
+            continue
+        if inst.is_person:
+            if s.deformable_nodes:
+                nonrigid.append(inst)
+        elif inst.path_length() > s.min_path and s.rigid_nodes:
+            rigid.append(inst)
+    return rigid, nonrigid
+
+
+def boxes_by_frame(instances: list[Instance]) -> dict[int, list[Box]]:
+    out: dict[int, list[Box]] = {}
+    for inst in instances:
+        half = np.asarray(inst.size, dtype=np.float64) / 2
+        for f, T in inst.T_world_obj.items():
+            out.setdefault(int(f), []).append((invert_T(T), half))
+    return out
+
+
+def box_visible(drive: Drive, inst: Instance, frame: int) -> bool:
+    """Some corner of the box projects into the image in front of the camera."""
+    if frame >= len(drive.frames):
+        return False
+    l, w, h = inst.size
+    c = np.array([[sx * l / 2, sy * w / 2, sz * h / 2] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    T = inst.T_world_obj[frame]
+    cw = c @ T[:3, :3].T + T[:3, 3]
+    uv, z = project(drive.K, invert_T(drive.frames[frame].T_world_cam), cw)
+    ok = (z > 0.3) & (uv[:, 0] >= -0.5) & (uv[:, 0] < drive.width) & (uv[:, 1] >= -0.5) & (uv[:, 1] < drive.height)
+    return bool(ok.any())
+
+
+def object_points(drive: Drive, inst: Instance, frame_ids: list[int], images: dict[int, np.ndarray],
+                  s: GraphSettings, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """LiDAR points inside the box accumulated over the training frames, in the
+    box frame, coloured from the image of the frame they were scanned in; random
+    points on the box surface if the LiDAR saw too little."""
+    rng = np.random.default_rng(seed)
+    half = np.asarray(inst.size, dtype=np.float64) / 2
+    pts, cols = [], []
+    for fi in frame_ids:
+        f = drive.frames[fi]
+        if fi not in inst.T_world_obj or f.lidar_path is None or f.T_world_lidar is None:
+            continue
+        w = drive.load_lidar(f)[:, :3].astype(np.float64) @ f.T_world_lidar[:3, :3].T + f.T_world_lidar[:3, 3]
+        T_obj_world = invert_T(inst.T_world_obj[fi])
+        m = in_boxes(w, [(T_obj_world, half)], margin=0.1)
+        if not m.any():
+            continue
+        rgb, seen, _ = colour_points(drive, [fi], w[m], images, occlusion=False)
+        p = w[m] @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
+        pts.append(p[seen])
+        cols.append(rgb[seen])
+    xyz = np.concatenate(pts) if pts else np.zeros((0, 3))
+    rgb = np.concatenate(cols) if cols else np.zeros((0, 3))
+    if len(xyz) > 0:
+        # Voxelise while keeping a colour per voxel (nearest original point).
+        from scipy.spatial import cKDTree
+
+        vox = voxel_downsample(xyz, s.object_voxel)
+        _, idx = cKDTree(xyz).query(vox, k=1)
+        xyz, rgb = vox, rgb[idx]
+    if len(xyz) > s.object_max_points:
+        keep = rng.choice(len(xyz), s.object_max_points, replace=False)
+        xyz, rgb = xyz[keep], rgb[keep]
+    n_fill = max(0, 400 - len(xyz))
+    if n_fill:
+        # Points on the box surface: project uniform samples onto a random face.
+        p = rng.uniform(-1, 1, (n_fill, 3))
+        ax = rng.integers(0, 3, n_fill)
+        p[np.arange(n_fill), ax] = np.sign(p[np.arange(n_fill), ax] + 1e-9)
+        fill = p * half * 0.9
+        fc = np.full((n_fill, 3), rgb.mean(0) if len(rgb) else 0.5)
+        xyz, rgb = np.concatenate([xyz, fill]), np.concatenate([rgb, fc])
+    return xyz, rgb
+
+
+def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: InitSettings,
+                      boxes: dict[int, list[Box]], images: dict[int, np.ndarray],
+                      sky: dict[int, np.ndarray] | None) -> InitPoints:
+    mode = s.init
+    if mode == "auto":
+        mode = "ply" if s.init_points else ("lidar" if drive.has_lidar else "triangulated")
+    if s.init_points and mode in ("ply", "triangulated"):
+        pts = points_from_file(s.init_points, drive)
+        pts = InitPoints(pts.xyz, pts.rgb, mode)
+        if len(boxes):
+            keep = ~in_boxes(pts.xyz, [b for bs in boxes.values() for b in bs], init_s.box_margin)
+            pts = InitPoints(pts.xyz[keep], pts.rgb[keep], mode)
+        if not pts.rgb.any() or np.allclose(pts.rgb, 0.5):
+            rgb, seen, _ = colour_points(drive, frame_ids, pts.xyz, images)
+            pts = InitPoints(pts.xyz, rgb, mode)
+    else:
+        fn = INITIALISERS.get(mode)
+        if fn is None:
+            from gsmap.errors import InputError
+
+            raise InputError(f"no '{mode}' initialiser available for this drive", drive.root,
+                             "pass a point cloud with --init-points (e.g. from `gsmap triangulate`)")
+        pts = fn(drive, frame_ids, init_s, boxes, images, sky)
+    return add_extra_points(drive, frame_ids, init_s, pts, images, sky)
+
+
+def init_graph(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: InitSettings,
+               images: dict[int, np.ndarray], sky: dict[int, np.ndarray] | None, scene_extent: float) -> SceneGraph:
+    """The initial graph: background, one node per dynamic instance, sky."""
+    rigid_inst, person_inst = dynamic_instances(drive, s)
+    boxes = boxes_by_frame(rigid_inst + person_inst)
+    bgp = background_points(drive, frame_ids, s, init_s, boxes, images, sky)
+    scales = knn_scales(bgp.xyz, min_scale=0.01, max_scale=max(2.0, 0.02 * init_s.far_radius))
+    bg = BackgroundNode(GaussianSet.from_points(bgp.xyz, bgp.rgb, sh_degree=s.sh_degree,
+                                                init_opacity=s.init_opacity, scales=scales), scene_extent)
+    dyn = []
+    body = None
+    if s.smpl_model:
+        from gsmap.scene.smpl import load_body_model
+
+        body = load_body_model(s.smpl_model)
+    for k, inst in enumerate(rigid_inst + person_inst):
+        fr = np.array(sorted(inst.T_world_obj), dtype=np.int64)
+        T = np.array([inst.T_world_obj[int(f)] for f in fr])
+        vis = np.array([box_visible(drive, inst, int(f)) for f in fr])
+        label = "".join(ch for ch in inst.label.lower() if ch.isalnum())
+        if inst.is_person and body is not None and s.smpl_params and (Path(s.smpl_params) / f"{inst.id}.npz").is_file():
+            from gsmap.scene.smpl import make_smpl_node
+
+            dyn.append(make_smpl_node(f"smpl_{label}_{inst.id}", body, Path(s.smpl_params) / f"{inst.id}.npz", inst,
+                                      sh_degree=s.sh_degree, seed=k))
+            continue
+        xyz, rgb = object_points(drive, inst, frame_ids, images, s, seed=k)
+        gs = GaussianSet.from_points(xyz, rgb, sh_degree=s.sh_degree, init_opacity=0.5,
+                                     scales=knn_scales(xyz, min_scale=0.01, max_scale=0.3))
+        if inst.is_person:
+            dyn.append(DeformableNode(f"deformable_{label}_{inst.id}", gs, fr, T, vis, inst.size, inst.id, inst.label,
+                                      seed=k))
+        else:
+            dyn.append(RigidNode(f"rigid_{label}_{inst.id}", gs, fr, T, vis, inst.size, inst.id, inst.label))
+    sky_rgb = (0.6, 0.7, 0.85)
+    if sky:
+        vals = [images[i][sky[i]] for i in frame_ids if i in sky and sky[i].any()]
+        if vals:
+            sky_rgb = tuple(float(x) for x in np.concatenate(vals).mean(0))
+    skynode = SkyNode.uniform(s.sky_resolution, sky_rgb)
+    log.info("initial graph: %d background Gaussians (%s), %d dynamic nodes", len(bg.gaussians), bgp.source, len(dyn))
+    graph = SceneGraph(bg, dyn, skynode)
+    graph.init_source = bgp.source
+    return graph

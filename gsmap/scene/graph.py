@@ -1,0 +1,161 @@
+"""The scene graph: all nodes composed at time t and rendered in ONE
+rasterizer call, then composited with the sky, C = C_G + (1 - O_G) C_sky.
+
+Time t is a (fractional) frame index of the source drive. `static=True`
+renders the background and the sky only (what anchors use).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from gsmap.scene.deformable import DeformableNode
+from gsmap.scene.nodes import BackgroundNode, Node
+from gsmap.scene.rigid import RigidNode
+from gsmap.scene.sh import eval_sh
+from gsmap.scene.sky import SkyNode
+from gsmap.scene.smpl import SMPLNode
+
+NODE_CLASSES = {"background": BackgroundNode, "rigid": RigidNode, "deformable": DeformableNode, "smpl": SMPLNode}
+
+
+@dataclass
+class GraphRender:
+    rgb: torch.Tensor                  # [H,W,3] composite with the sky
+    depth: torch.Tensor                # [H,W] expected z-depth of the Gaussians (0 where alpha == 0)
+    alpha: torch.Tensor                # [H,W] O_G
+    rgb_gaussians: torch.Tensor        # [H,W,3] C_G
+    means2d: torch.Tensor | None       # [N,2] of the concatenated Gaussians (retain_grad for densification)
+    radii: torch.Tensor | None         # [N]
+    slices: list[tuple[Node, int, int]] = field(default_factory=list)   # (node, start, count) in the concatenation
+    info: dict = field(default_factory=dict)
+
+
+def camera_tensors(T_world_cam: np.ndarray | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(T_cam_world [4,4] f32, camera centre [3])."""
+    T = torch.as_tensor(np.asarray(T_world_cam, dtype=np.float64) if not torch.is_tensor(T_world_cam) else T_world_cam)
+    T = T.double()
+    R, t = T[:3, :3], T[:3, 3]
+    Tcw = torch.eye(4, dtype=torch.float64)
+    Tcw[:3, :3] = R.T
+    Tcw[:3, 3] = -R.T @ t
+    return Tcw.float(), t.float()
+
+
+class SceneGraph:
+    def __init__(self, background: BackgroundNode | None, dynamic: list[Node] | None = None, sky: SkyNode | None = None):
+        self.background = background
+        self.dynamic = list(dynamic or [])
+        self.sky = sky
+
+    def gaussian_nodes(self) -> list[Node]:
+        return ([self.background] if self.background is not None else []) + self.dynamic
+
+    def num_gaussians(self) -> int:
+        return sum(len(n.gaussians) for n in self.gaussian_nodes())
+
+    def gather(self, t: float | None, static: bool, cam_centre: torch.Tensor, sh_degree: int | None):
+        """World-space means, quats, scales, opacities, colours [N,3] of the
+        nodes present at t, and their slices."""
+        parts, slices, start = [], [], 0
+        for node in self.gaussian_nodes():
+            if node.kind != "background" and (static or t is None or not node.active(t)):
+                continue
+            if len(node.gaussians) == 0:
+                continue
+            w = node.world(t)
+            dirs = w.means.detach() - cam_centre
+            if w.R_world_local is not None:
+                dirs = dirs @ w.R_world_local.detach()    # into the node frame: SH live there
+            dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+            deg = node.gaussians.sh_degree if sh_degree is None else min(sh_degree, node.gaussians.sh_degree)
+            rgb = eval_sh(w.sh, dirs, deg)
+            parts.append((w.means, w.quats, torch.exp(w.log_scales), torch.sigmoid(w.opacity_logits), rgb))
+            slices.append((node, start, len(node.gaussians)))
+            start += len(node.gaussians)
+        if not parts:
+            return None, slices
+        cat = [torch.cat([p[i] for p in parts]) for i in range(5)]
+        return cat, slices
+
+    def render(self, T_world_cam, K, width: int, height: int, *, t: float | None = None, static: bool = False,
+               sh_degree: int | None = None, backend: str = "cpu", near: float = 0.1, far: float = 2000.0,
+               with_sky: bool = True) -> GraphRender:
+        from gsmap.render import Camera, Gaussians, rasterize
+
+        Tcw, centre = camera_tensors(T_world_cam)
+        Kt = torch.as_tensor(np.asarray(K), dtype=torch.float32) if not torch.is_tensor(K) else K.float()
+        cat, slices = self.gather(t, static, centre, sh_degree)
+        if cat is None:
+            rgb_g = torch.zeros(height, width, 3)
+            depth = torch.zeros(height, width)
+            alpha = torch.zeros(height, width)
+            means2d = radii = None
+            info: dict = {}
+        else:
+            g = Gaussians(means=cat[0], quats=cat[1], scales=cat[2], opacities=cat[3], colors=cat[4])
+            cam = Camera(K=Kt, T_cam_world=Tcw, width=int(width), height=int(height), near=near, far=far)
+            r = rasterize(g, cam, backend=backend)
+            rgb_g, depth, alpha, means2d, radii, info = r.rgb, r.depth, r.alpha, r.means2d, r.radii, r.info
+        rgb = rgb_g
+        if with_sky and self.sky is not None:
+            R_world_cam = torch.as_tensor(np.asarray(T_world_cam, dtype=np.float64)[:3, :3] if not torch.is_tensor(T_world_cam)
+                                          else T_world_cam[:3, :3].double()).float()
+            rgb = rgb_g + (1 - alpha)[..., None] * self.sky.render(Kt, R_world_cam, width, height)
+        return GraphRender(rgb, depth, alpha, rgb_g, means2d, radii, slices, info)
+
+    # ------------------------------------------------------------------ map store
+    def to_node_data(self) -> list:
+        from gsmap.io.map_store import NodeData
+
+        out = []
+        for n in self.gaussian_nodes() + ([self.sky] if self.sky is not None else []):
+            meta, tens = n.to_store()
+            out.append(NodeData(n.name, n.kind, {k: v.detach().cpu().contiguous() for k, v in tens.items()}, meta))
+        return out
+
+    @classmethod
+    def from_map(cls, map_data) -> "SceneGraph":
+        """Rebuild the graph (incl. deformation MLPs and skinning) from a loaded map."""
+        bg, dyn, sky = None, [], None
+        for nd in map_data.nodes.values():
+            if nd.type == "sky":
+                sky = SkyNode.from_store(nd.name, nd.meta, nd.tensors)
+            elif nd.type == "background":
+                bg = BackgroundNode.from_store(nd.name, nd.meta, nd.tensors)
+            else:
+                dyn.append(node_from_store(nd))
+        return cls(bg, dyn, sky)
+
+
+def node_from_store(nd) -> Node:
+    cls = NODE_CLASSES[nd.type]
+    meta = dict(nd.meta)
+    meta.setdefault("size", [1.0, 1.0, 1.0])
+    return cls.from_store(nd.name, meta, nd.tensors)
+
+
+def _evaluator(nd, frame: int):
+    """map_store evaluator: world-space Gaussians of a deformable/smpl node at a frame."""
+    node = getattr(nd, "_scene_node", None)
+    if node is None:
+        node = node_from_store(nd)
+        nd._scene_node = node
+    if not node.active(float(frame)):
+        return None
+    with torch.no_grad():
+        w = node.world(float(frame))
+    return {"means": w.means.detach(), "quats": w.quats.detach()}
+
+
+def register_map_evaluators() -> None:
+    """Let gsmap.io.map_store.load_gaussians deform deformable and SMPL nodes."""
+    from gsmap.io.map_store import register_evaluator
+
+    register_evaluator("deformable", _evaluator)
+    register_evaluator("smpl", _evaluator)
+
+
+register_map_evaluators()
