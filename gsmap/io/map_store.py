@@ -370,7 +370,8 @@ def node_pose_at(node: NodeData, frame: int) -> np.ndarray | None:
 # world frame, optionally log_scales/opacity_logits/sh, or None if the node is
 # absent at that frame. gsmap.scene registers one per node type
 # (register_evaluator("deformable", fn)); without one, load_gaussians moves the
-# canonical Gaussians by the box pose.
+# canonical Gaussians by the box pose. In an `evaluators` argument, a type mapped
+# to None means "box pose only" even if one is registered.
 DeformEvaluator = Callable[[NodeData, int], "dict[str, torch.Tensor] | None"]
 _EVALUATORS: dict[str, DeformEvaluator] = {}
 
@@ -379,6 +380,20 @@ def register_evaluator(node_type: str, fn: DeformEvaluator) -> None:
     if node_type not in ("deformable", "smpl"):
         raise ValueError(f"evaluators are for deformable and smpl nodes, not {node_type!r}")
     _EVALUATORS[node_type] = fn
+
+
+def default_evaluator(node_type: str) -> DeformEvaluator | None:
+    """The evaluator registered for deformable/smpl nodes; imports gsmap.scene (which
+    registers its deformation MLP and skinning) on first use if it is installed."""
+    if node_type not in ("deformable", "smpl"):
+        return None
+    if node_type not in _EVALUATORS and not _EVALUATORS.get("__tried_scene__"):
+        _EVALUATORS["__tried_scene__"] = True  # type: ignore[assignment]
+        try:
+            import gsmap.scene.graph  # noqa: F401  (registers on import)
+        except Exception:  # scene missing or broken: fall back to the box pose, said in load_gaussians' doc
+            pass
+    return _EVALUATORS.get(node_type)
 
 
 def rigid_to_world(node: NodeData, T_world_obj: np.ndarray, *, rotate_sh_coeffs: bool = True) -> dict[str, torch.Tensor]:
@@ -409,12 +424,25 @@ def node_params_at(node: NodeData, frame: int | None, evaluators: dict[str, Defo
         return {k: node.tensors[k] for k in ("means", "quats", "log_scales", "opacity_logits", "sh")}
     if frame is None:
         raise ValueError("dynamic nodes need a frame")
-    ev = (evaluators or {}).get(node.type) or _EVALUATORS.get(node.type)
-    if ev is not None and node.type in ("deformable", "smpl"):
-        out = ev(node, frame)
+    evaluators = evaluators or {}
+    ev = evaluators[node.type] if node.type in evaluators else default_evaluator(node.type)
+    if ev is not None:
+        try:
+            out = ev(node, frame)
+        except (KeyError, ValueError, TypeError, RuntimeError, IndexError) as e:
+            # a node whose meta or weights do not fit its evaluator is bad input, not a crash
+            raise InputError(f"node {node.name!r} cannot be deformed at frame {frame} "
+                             f"({type(e).__name__}: {str(e)[:120]})") from None
         if out is None:
             return None
         base = {k: node.tensors[k] for k in ("log_scales", "opacity_logits", "sh")}
+        if "sh" not in out:
+            # SH live in the node (box) frame, as gsmap.scene evaluates them: rotate with the box
+            T = node_pose_at(node, frame)
+            if T is not None:
+                from gsmap.io.sh import rotate_sh
+
+                base["sh"] = rotate_sh(base["sh"], T[:3, :3])
         return {**base, **out}
     T = node_pose_at(node, frame)
     if T is None:

@@ -356,8 +356,10 @@ def _export_dynamic(stage, n, first, last, half, points, evaluators, node_params
     canon = {k: n.tensors[k] for k in ("means", "quats", "log_scales", "opacity_logits", "sh")}
     sp = _define_splat(stage, path, _splat_arrays(canon, half), half)
     sp.GetPrim().SetCustomDataByKey("gsmap:node", n.name)
-    sp.GetPrim().SetCustomDataByKey("gsmap:deformation",
-                                    "evaluator" if (evaluators or {}).get(n.type) else "box pose only (no evaluator)")
+    from gsmap.io.map_store import default_evaluator
+
+    has_ev = bool((evaluators or {}).get(n.type) or default_evaluator(n.type))
+    sp.GetPrim().SetCustomDataByKey("gsmap:deformation", "evaluator" if has_ev else "box pose only (no evaluator)")
     pos_attr = sp.GetPositionshAttr() if half else sp.GetPositionsAttr()
     rot_attr = sp.GetOrientationshAttr() if half else sp.GetOrientationsAttr()
     sh_attr = sp.GetRadianceSphericalHarmonicsCoefficientshAttr() if half else sp.GetRadianceSphericalHarmonicsCoefficientsAttr()

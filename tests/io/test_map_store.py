@@ -329,3 +329,29 @@ def test_fuzzed_node_bytes_give_input_error(tmp_path_factory, cut, flip):
         load_map(root)
     except InputError as e:
         assert "background.safetensors" in e.line()
+
+
+def test_evaluator_errors_become_input_errors(tiny_map):
+    m = load_map(tiny_map)
+
+    def broken(node, frame):
+        raise KeyError("pos_freqs")
+
+    with pytest.raises(InputError, match="deformable_pedestrian_7.*cannot be deformed"):
+        load_gaussians(m, frame=2, static=False, evaluators={"deformable": broken})
+    # None: box pose only, even when an evaluator is registered
+    register_evaluator("deformable", broken)
+    assert load_gaussians(m, frame=3, static=False, evaluators={"deformable": None})["means"].shape[0] == 270
+
+
+def test_evaluator_without_sh_gets_box_rotated_sh(tiny_map):
+    m = load_map(tiny_map)
+    node = m.nodes["deformable_pedestrian_7"]
+
+    def ev(nd, frame):
+        n = nd.tensors["means"].shape[0]
+        return {"means": torch.zeros(n, 3), "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1)}
+
+    a = load_gaussians(m, frame=1, static=False, evaluators={"deformable": ev})["sh"][-20:, :4]
+    b = load_gaussians(m, frame=1, static=False, evaluators={"deformable": None})["sh"][-20:, :4]
+    assert torch.allclose(a, b, atol=1e-6) and not torch.allclose(a, node.tensors["sh"], atol=1e-3)

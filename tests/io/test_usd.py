@@ -25,7 +25,11 @@ from mapfixtures import make_map, run_cli  # noqa: E402
 def exported(tmp_path_factory):
     d = tmp_path_factory.mktemp("usd")
     root = make_map(d / "map")
-    out = export_usd(root, d / "map.usdc", points=True)
+    from gsmap.io import map_store
+
+    with pytest.MonkeyPatch.context() as mp:  # made-up MLP weights: no gsmap.scene evaluator (see conftest)
+        mp.setattr(map_store, "_EVALUATORS", {"__tried_scene__": True})
+        out = export_usd(root, d / "map.usdc", points=True)
     return root, out
 
 
