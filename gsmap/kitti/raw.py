@@ -87,7 +87,8 @@ def read_raw(drive_dir: str | Path, *, poses: Path | None = None, poses_format: 
         if calib.T_velo_imu is None:
             raise InputError("calibration file not found (needed to use oxts)",
                              drive_dir.parent / "calib_imu_to_velo.txt")
-        T_m_imu = oxts_to_T_world_imu(oxts[keep], path=oxts_dir)
+        # Mercator scale from the drive's frame 0 (as the devkit): a slice keeps the full drive's relative poses
+        T_m_imu = oxts_to_T_world_imu(oxts[keep], lat0=float(oxts[0, 0]), path=oxts_dir)
         T_imu_cam = invert_T(calib.T_cam_velo @ calib.T_velo_imu)
         T_x_cam = np.tile(np.eye(4), (n, 1, 1))
         T_x_cam[keep] = T_m_imu @ T_imu_cam[None]

@@ -115,6 +115,9 @@ def read_drive(path: str | Path, *, poses: Path | str | None = None, poses_forma
     Raises: InputError (one line naming file and problem) on anything malformed.
     """
     layout, folder, s = detect_layout(path, seq)
+    p = Path(path)
+    if layout == "tracking" and camera == "image_02" and _CAM_DIR.fullmatch(p.parent.name):
+        camera = p.parent.name            # root/image_03/<seq> means camera 3
     kw = dict(poses=Path(poses) if poses is not None else None, poses_format=poses_format, camera=camera,
               frames=frames)
     if layout == "raw":

@@ -47,7 +47,7 @@ def read_tracking(root: str | Path, seq: str, *, poses: Path | None = None, pose
     else:
         T_x_cam = np.tile(np.eye(4), (n, 1, 1))
         T_imu_cam = invert_T(calib.T_cam_velo @ calib.T_velo_imu)
-        T_x_cam[keep] = oxts_to_T_world_imu(oxts[keep], path=oxts_path) @ T_imu_cam[None]
+        T_x_cam[keep] = oxts_to_T_world_imu(oxts[keep], lat0=float(oxts[0, 0]), path=oxts_path) @ T_imu_cam[None]
         pose_source = "oxts"
     gnss = tuple(float(v) for v in oxts[keep[0], :3]) if oxts is not None else None
 

@@ -175,3 +175,21 @@ def test_tracking_oxts_labels_and_selection(tmp_path):
         assert np.degrees(np.arccos(np.clip(T[:3, 0] @ T_world_car[:3, 0], -1, 1))) < 1.0
     with pytest.raises(InputError, match="sequence '9' not found"):
         read_drive(root, seq="9")
+
+
+def test_tracking_camera_from_path_and_cli_frames(tmp_path, capsys):
+    import json
+
+    from gsmap_cli.common import run_guarded
+    from gsmap_cli.main import cli
+
+    root, *_ = kw.make_tracking(tmp_path / "trk", n=4)
+    for i in range(4):
+        kw.write_png(root / "image_03" / "0003" / f"{i:06d}.png")
+    d = read_drive(root / "image_03" / "0003")
+    assert d.camera == "image_03"
+    np.testing.assert_allclose(d.K, kw.P_RECT[3][:, :3])
+    assert run_guarded(cli, ["info", str(root), "--frames", "1:4:2", "--json", "--quiet"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["frames"] == 2 and (s["first_frame"], s["last_frame"]) == ("000001", "000003")
+    assert run_guarded(cli, ["info", str(root), "--frames", "1:x", "--quiet"]) == 2
