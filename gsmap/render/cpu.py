@@ -1,0 +1,272 @@
+"""CPU backend: torch projection (autograd) + numba tile compositing (forward/backward).
+
+Pipeline of one call:
+  1. numba projection of all N Gaussians (detached): depth, radii, visibility;
+  2. the visible subset is projected again in torch when a gradient is needed
+     (gradients w.r.t. means, quats, scales, opacities, colours/SH and T_cam_world come
+     from autograd), otherwise the numba values are used directly;
+  3. binning: tile box per Gaussian, one stable radix sort by depth, one parallel
+     stable scatter into per-tile lists (so every tile list is depth ordered);
+  4. numba compositing of rgb + z (4 channels) per tile, statically balanced over the
+     worker threads; backward is the matching back-to-front pass.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import numba
+import numpy as np
+import torch
+from torch import Tensor
+
+from . import _kernels as K
+from .sh import gaussian_rgb
+from .types import EPS2D, TILE_SIZE, Camera, Gaussians, Render, infer_sh_degree
+
+
+class _Binning:
+    """Per-call tile lists and schedule (numpy)."""
+
+    __slots__ = ("tile_start", "ids", "sched", "wstart", "ntx", "nty", "W", "H", "n_isect")
+
+    def __init__(self, xy: np.ndarray, radii: np.ndarray, depth: np.ndarray, W: int, H: int):
+        n = xy.shape[0]
+        self.W, self.H = W, H
+        self.ntx = (W + TILE_SIZE - 1) // TILE_SIZE
+        self.nty = (H + TILE_SIZE - 1) // TILE_SIZE
+        ntiles = self.ntx * self.nty
+        nw = max(1, numba.get_num_threads())
+        rects = np.empty((n, 4), np.int32)
+        counts = np.empty(n, np.int64)
+        if n:
+            K.tile_rects(xy, radii, self.ntx, self.nty, rects, counts)
+            keys = np.ascontiguousarray(depth, dtype=np.float32).view(np.uint32)  # depth > 0: bits are monotone
+            order = K.radix_argsort_u32(keys)
+            self.tile_start, self.ids = K.bin_gaussians(order, rects, self.ntx, ntiles, nw * 4)
+        else:
+            self.tile_start = np.zeros(ntiles + 1, np.int64)
+            self.ids = np.zeros(0, np.int32)
+        self.n_isect = int(self.tile_start[-1])
+        self.sched, self.wstart = K.make_schedule(np.diff(self.tile_start), nw)
+
+
+def _composite_fwd(b: _Binning, pack: np.ndarray):
+    H, W = b.H, b.W
+    feat = np.empty((H, W, 4), np.float32)
+    T = np.empty((H, W), np.float32)
+    last = np.empty((H, W), np.int32)
+    K.raster_fwd(b.sched, b.wstart, b.tile_start, b.ids, pack, W, H, b.ntx, feat, T, last)
+    return feat, T, last
+
+
+def _pack(xy, conic, opac, feat) -> np.ndarray:
+    pack = np.empty((xy.shape[0], K.PK), np.float32)
+    if xy.shape[0]:
+        K.pack_gaussians(xy, conic, opac, feat, pack)
+    return pack
+
+
+def _np(t: Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().to(torch.float32).cpu().numpy())
+
+
+class _AbsGradHolder:
+    __slots__ = ("target", "vis_idx", "n")
+
+    def __init__(self, target: Tensor, vis_idx: Tensor, n: int):
+        self.target, self.vis_idx, self.n = target, vis_idx, n
+
+
+class RasterizeTiles(torch.autograd.Function):
+    """(means2d [n,2], conics [n,3], opacities [n], feats [n,4]) -> (feat image [H,W,4],
+    alpha [H,W]), with the binning fixed (non-differentiable)."""
+
+    @staticmethod
+    def forward(ctx, xy, conic, opac, feat, binning: _Binning, holder: Optional[_AbsGradHolder]):
+        pack = _pack(_np(xy), _np(conic), _np(opac), _np(feat))
+        img, T, last = _composite_fwd(binning, pack)
+        ctx.binning, ctx.pack, ctx.T, ctx.last, ctx.holder = binning, pack, T, last, holder
+        ctx.n = xy.shape[0]
+        img_t = torch.from_numpy(img)
+        alpha_t = torch.from_numpy(1.0 - T)
+        return img_t, alpha_t
+
+    @staticmethod
+    def backward(ctx, v_img, v_alpha):
+        b: _Binning = ctx.binning
+        n = ctx.n
+        v_img = np.zeros((b.H, b.W, 4), np.float32) if v_img is None else _np(v_img)
+        v_alpha = np.zeros((b.H, b.W), np.float32) if v_alpha is None else _np(v_alpha)
+        if n == 0:
+            g = np.zeros((0, K.NG), np.float32)
+        else:
+            g = K.raster_bwd(b.sched, b.wstart, b.tile_start, b.ids, ctx.pack, b.W, b.H, b.ntx,
+                             ctx.T, ctx.last, v_img, v_alpha, n)
+        g = torch.from_numpy(g)
+        h = ctx.holder
+        if h is not None:
+            ab = torch.zeros(1, h.n, 2, dtype=torch.float32)
+            ab[0, h.vis_idx] = g[:, 10:12]
+            h.target.absgrad = ab
+        ctx.pack = ctx.T = ctx.last = ctx.binning = ctx.holder = None
+        return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:10], None, None
+
+
+def project_torch(means, quats, scales, opacities, T_cam_world, Kmat, W, H, mode):
+    """Differentiable EWA projection (elementwise form) of the given (visible) Gaussians.
+
+    Returns means2d [n,2], conics [n,3] (A, B, C), effective opacities [n], z [n]."""
+    R = T_cam_world[:3, :3]
+    t = T_cam_world[:3, 3]
+    fx, fy, cx, cy = (float(v) for v in (Kmat[0, 0], Kmat[1, 1], Kmat[0, 2], Kmat[1, 2]))
+    p = means @ R.T + t
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    q = quats / quats.norm(dim=-1, keepdim=True)
+    qw, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    Rq = torch.stack(
+        [
+            1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
+            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
+            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy),
+        ],
+        dim=-1,
+    ).view(-1, 3, 3)
+    M = Rq * scales[:, None, :]  # Rq @ diag(s)
+    # Wt[n] = (R @ M[n])^T as one GEMM
+    Wt = (M.transpose(1, 2).reshape(-1, 3) @ R.T).view(-1, 3, 3)
+    w0, w1, w2 = Wt[:, :, 0], Wt[:, :, 1], Wt[:, :, 2]  # rows of R @ M
+    tanx, tany = 0.5 * W / fx, 0.5 * H / fy
+    lxp = (W - (cx + 0.5)) / fx + 0.3 * tanx
+    lxn = (cx + 0.5) / fx + 0.3 * tanx
+    lyp = (H - (cy + 0.5)) / fy + 0.3 * tany
+    lyn = (cy + 0.5) / fy + 0.3 * tany
+    rz = 1.0 / z
+    tx = z * torch.clamp(x * rz, -lxn, lxp)
+    ty = z * torch.clamp(y * rz, -lyn, lyp)
+    rz2 = rz * rz
+    a = (fx * rz)[:, None] * w0 - (fx * tx * rz2)[:, None] * w2
+    b = (fy * rz)[:, None] * w1 - (fy * ty * rz2)[:, None] * w2
+    c00 = (a * a).sum(-1)
+    c01 = (a * b).sum(-1)
+    c11 = (b * b).sum(-1)
+    c00b = c00 + EPS2D
+    c11b = c11 + EPS2D
+    det = c00b * c11b - c01 * c01
+    inv_det = 1.0 / det
+    conics = torch.stack([c11b * inv_det, -c01 * inv_det, c00b * inv_det], -1)
+    means2d = torch.stack([fx * x * rz + cx, fy * y * rz + cy], -1)
+    if mode == "antialiased":
+        det_orig = c00 * c11 - c01 * c01
+        opacities = opacities * torch.sqrt(torch.clamp(det_orig / det, min=0.0))
+    return means2d, conics, opacities, z
+
+
+def rasterize_cpu(
+    gaussians: Gaussians,
+    camera: Camera,
+    *,
+    background: Optional[Tensor] = None,
+    mode: str = "classic",
+    sh_degree: Optional[int] = None,
+) -> Render:
+    if mode not in ("classic", "antialiased"):
+        raise ValueError(f"unknown mode {mode!r}")
+    g, cam = gaussians, camera
+    W, H = int(cam.width), int(cam.height)
+    deg = infer_sh_degree(g.colors, sh_degree)
+    f32 = torch.float32
+    means, quats, scales = g.means.to(f32), g.quats.to(f32), g.scales.to(f32)
+    opac, colors = g.opacities.to(f32), g.colors.to(f32)
+    Tcw, Kmat = cam.T_cam_world.to(f32), cam.K.detach().to(f32).cpu()
+    N = means.shape[0]
+    tensors = (means, quats, scales, opac, colors, Tcw)
+    need_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+
+    # 1. detached projection of everything (numba)
+    Tn = _np(Tcw).astype(np.float32)
+    xy = np.zeros((N, 2), np.float32)
+    conic = np.zeros((N, 3), np.float32)
+    op_eff = np.zeros(N, np.float32)
+    depth = np.zeros(N, np.float32)
+    radii = np.zeros((N, 2), np.int32)
+    if N:
+        K.project_nograd(
+            _np(means), _np(quats), _np(scales), _np(opac), np.ascontiguousarray(Tn[:3, :3]), np.ascontiguousarray(Tn[:3, 3]),
+            float(Kmat[0, 0]), float(Kmat[1, 1]), float(Kmat[0, 2]), float(Kmat[1, 2]), W, H,
+            float(cam.near), float(cam.far), mode == "antialiased", xy, conic, op_eff, depth, radii,
+        )
+    vis_np = np.flatnonzero(radii[:, 0] > 0)
+    vis_idx = torch.from_numpy(vis_np.astype(np.int64))
+    n = vis_np.shape[0]
+    radii_t = torch.from_numpy(radii)
+    depths_t = torch.from_numpy(depth)
+
+    xy_v, rad_v, z_v = xy[vis_np], radii[vis_np], depth[vis_np]
+    binning = _Binning(xy_v, rad_v, z_v, W, H)
+
+    bg = None if background is None else background.to(f32).reshape(3)
+    if need_grad:
+        sel = lambda t: t.index_select(0, vis_idx)  # noqa: E731
+        # projection in float64 (then float32 for the kernels): the 2D covariance and its
+        # determinant lose digits to cancellation for thin Gaussians in float32
+        d64 = lambda t: sel(t).to(torch.float64)  # noqa: E731
+        m2d_v, conics_v, op_v, z_t = project_torch(d64(means), d64(quats), d64(scales), d64(opac),
+                                                   Tcw.to(torch.float64), Kmat, W, H, mode)
+        m2d_v, conics_v, op_v, z_t = m2d_v.to(f32), conics_v.to(f32), op_v.to(f32), z_t.to(f32)
+        means2d_b = torch.zeros(1, N, 2, dtype=f32).index_copy(1, vis_idx, m2d_v[None])
+        means2d = means2d_b[0]
+        xy_in = means2d.index_select(0, vis_idx)
+        rgb_v = gaussian_rgb(sel(colors), sel(means), Tcw, deg)
+        feat_v = torch.cat([rgb_v, z_t[:, None]], -1)
+        holder = _AbsGradHolder(means2d_b, vis_idx, N)
+        img, alpha = RasterizeTiles.apply(xy_in, conics_v, op_v, feat_v, binning, holder)
+        conics_out = torch.zeros(1, N, 3, dtype=f32).index_copy(1, vis_idx, conics_v.detach()[None])
+        opac_out = torch.zeros(1, N, dtype=f32).index_copy(1, vis_idx, op_v.detach()[None])
+    else:
+        with torch.no_grad():
+            if deg is None:
+                rgb_v = colors.index_select(0, vis_idx)
+            else:
+                rgb_v = gaussian_rgb(colors.index_select(0, vis_idx), means.index_select(0, vis_idx), Tcw, deg)
+            feat_np = np.empty((n, 4), np.float32)
+            feat_np[:, :3] = _np(rgb_v)
+            feat_np[:, 3] = z_v
+            pack = _pack(xy_v, conic[vis_np], op_eff[vis_np], feat_np)
+            img_np, T_np, _ = _composite_fwd(binning, pack)
+            img = torch.from_numpy(img_np)
+            alpha = torch.from_numpy(1.0 - T_np)
+            means2d = torch.from_numpy(xy)
+            means2d_b = means2d[None]
+            conics_out = torch.from_numpy(conic)[None]
+            opac_out = torch.from_numpy(op_eff)[None]
+
+    rgb = img[..., :3]
+    if bg is not None:
+        rgb = rgb + (1.0 - alpha)[..., None] * bg
+    depth_img = torch.where(alpha > 0, img[..., 3] / torch.clamp(alpha, min=1e-10), torch.zeros_like(alpha))
+    return Render(
+        rgb=rgb,
+        depth=depth_img,
+        alpha=alpha,
+        means2d=means2d,
+        radii=radii_t.max(dim=-1).values,
+        depths=depths_t,
+        info=dict(
+            means2d=means2d_b,
+            radii=radii_t[None],
+            width=W,
+            height=H,
+            n_cameras=1,
+            gaussian_ids=None,
+            camera_ids=None,
+            depths=depths_t[None],
+            conics=conics_out,
+            opacities=opac_out,
+            tile_size=TILE_SIZE,
+            tile_width=binning.ntx,
+            tile_height=binning.nty,
+            n_isect=binning.n_isect,
+            backend="cpu",
+        ),
+    )
