@@ -110,9 +110,12 @@ def masks(drive: Path, dilate_px: int, poses: Path | None, poses_format: str, ca
     dynamic_mask_0X/."""
     from gsmap.kitti.masks import write_dynamic_masks
 
+    from gsmap.errors import InputError
+
     d = _read(drive, poses, poses_format, camera, seq, frames)
     if not d.instances:
-        log.warning("%s has no tracklets: writing empty masks", d.root)
+        raise InputError("no tracklets in the selected frames (tracklet_labels.xml or label_02): "
+                         "nothing to mask", d.root)
     paths = write_dynamic_masks(d, dilate_px=dilate_px)
     folder = paths[0].parent if paths else None
     click.echo(f"wrote {len(paths)} dynamic masks ({len(d.instances)} instances) to {folder}")

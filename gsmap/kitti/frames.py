@@ -31,8 +31,12 @@ def numbered_files(folder: Path, ext: str, what: str, *, required: bool = True) 
         if required:
             raise InputError(f"{what} folder not found", folder)
         return []
+    try:
+        entries = list(folder.iterdir())
+    except OSError as e:
+        raise InputError(f"cannot list {what} folder: {e.strerror}", folder) from None
     files = []
-    for p in folder.iterdir():
+    for p in entries:
         if p.suffix.lower() == f".{ext}" and _NUMBERED.fullmatch(p.stem) and not p.name.startswith("."):
             files.append(NumberedFile(int(p.stem), p.stem, p))
     files.sort(key=lambda f: f.number)
@@ -63,7 +67,10 @@ def match_files(images: list[NumberedFile], others: list[NumberedFile], folder: 
 def check_scan_sizes(paths: list[Path]) -> None:
     """A .bin of 4 float32 per point: a size not a multiple of 16 is a truncated scan (cheap stat)."""
     for p in paths:
-        n = p.stat().st_size
+        try:
+            n = p.stat().st_size
+        except OSError as e:
+            raise InputError(f"cannot read Velodyne scan: {e.strerror}", p) from None
         if n == 0:
             raise InputError("empty Velodyne scan (0 bytes)", p)
         if n % 16:
@@ -89,7 +96,7 @@ def image_size(path: Path) -> tuple[int, int]:
     try:
         with Image.open(path) as im:
             return int(im.size[0]), int(im.size[1])
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as e:
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, Image.DecompressionBombError) as e:
         raise InputError(f"not a readable image ({type(e).__name__})", path) from None
 
 

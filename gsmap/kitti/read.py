@@ -60,6 +60,13 @@ def _is_odometry_seq(p: Path) -> bool:
 def detect_layout(path: str | Path, seq: str | None = None) -> tuple[str, Path, str | None]:
     """(layout, folder, sequence) for a path: ('raw', drive_dir, None), ('tracking', root, seq)
     or ('odometry', seq_dir, seq)."""
+    try:
+        return _detect_layout(path, seq)
+    except OSError as e:  # unreadable folders (permissions, I/O errors)
+        raise InputError(f"cannot read folder: {e.strerror}", e.filename or path) from None
+
+
+def _detect_layout(path: str | Path, seq: str | None) -> tuple[str, Path, str | None]:
     p = Path(path)
     if not p.exists():
         raise InputError("no such file or folder", p)

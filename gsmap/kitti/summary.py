@@ -42,6 +42,7 @@ def summarize_drive(drive: Drive) -> dict[str, Any]:
             "dynamic_masks": n_dyn,
             "tracklets": len(drive.instances) > 0,
             "gt": drive.gt_dir is not None,
+            "gnss": drive.gnss_origin is not None,
         },
         "gnss_origin": list(drive.gnss_origin) if drive.gnss_origin is not None else None,
         "instances": len(drive.instances),

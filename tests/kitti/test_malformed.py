@@ -205,3 +205,16 @@ def test_subprocess_exit_code(raw):
     r = subprocess.run([str(gsmap), "info", str(raw), "--quiet"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "0000000000.bin" in r.stderr and "truncated" in r.stderr
+
+
+def test_unreadable_image_folder(raw, capsys):
+    import os
+
+    if os.geteuid() == 0:
+        pytest.skip("root reads any folder")
+    d = raw / "image_02" / "data"
+    d.chmod(0o000)
+    try:
+        _assert_one_line_error(*_info(raw, capsys), "image_02/data", "cannot")
+    finally:
+        d.chmod(0o755)

@@ -91,11 +91,14 @@ def test_write_dynamic_masks_next_to_images_and_cli(tmp_path, capsys):
     assert all(p.is_file() for p in paths)
 
 
-def test_masks_cli_on_drive_without_tracklets_writes_empty_masks(tmp_path, capsys):
+def test_masks_cli_refuses_a_drive_without_tracklets(tmp_path, capsys):
     from gsmap_cli.common import run_guarded
     from gsmap_cli.main import cli
 
     t = kw.make_raw_drive(tmp_path, n=2, tracklets=False)
-    assert run_guarded(cli, ["masks", str(t.drive), "--quiet"]) == 0
-    for f in read_drive(t.drive).frames:
-        assert not read_mask(f.dynamic_mask_path).any()
+    assert run_guarded(cli, ["masks", str(t.drive), "--quiet"]) == 2
+    assert "no tracklets" in capsys.readouterr().err
+    assert not (t.drive / "dynamic_mask_02").exists()
+    # the library still writes (empty) masks when asked directly
+    paths = write_dynamic_masks(read_drive(t.drive))
+    assert len(paths) == 2 and not any(read_mask(p).any() for p in paths)

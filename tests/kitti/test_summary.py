@@ -26,7 +26,7 @@ def test_summary_of_a_raw_drive(tmp_path):
     np.testing.assert_allclose(s["K"], kw.P_RECT[2][:, :3], atol=1e-6)
     assert s["sensors"] == {"camera": True, "lidar": True, "lidar_frames": 5, "poses": "oxts", "oxts": True,
                             "external_poses": False, "sky_masks": 1, "dynamic_masks": 0, "tracklets": True,
-                            "gt": True}
+                            "gt": True, "gnss": True}
     assert s["instances_per_class"] == {"Car": 1, "Pedestrian": 1}
     assert s["gnss_origin"] == pytest.approx([kw.LAT0, kw.LON0, kw.ALT0])
     json.dumps(s, allow_nan=False)
