@@ -208,3 +208,31 @@ def test_cli_export_usd(exported, tmp_path, capsys):
     assert Usd.Stage.Open(str(tmp_path / "c.usda")).GetEndTimeCode() == 2
     rc, err = run_cli(["export", "usd", root, tmp_path / "d.usda", "--frames", "5:2"], capsys)
     assert rc == 2 and "--frames" in err
+
+
+def test_scene_deformable_node_goes_through_its_evaluator(tmp_path):
+    """A deformable node as gsmap.scene stores it is deformed by gsmap.scene's own evaluator."""
+    deformable = pytest.importorskip("gsmap.scene.deformable")
+    graph = pytest.importorskip("gsmap.scene.graph")
+    from gsmap.io.map_store import NodeData, save_map
+    from gsmap.scene.gaussians import GaussianSet
+
+    from mapfixtures import gaussian_tensors, track
+
+    root = make_map(tmp_path / "m", deformable=False, anchors=False)
+    m = load_map(root)
+    tr = track(list(range(0, 6)), 9)
+    node = deformable.DeformableNode("deformable_pedestrian_7", GaussianSet.from_tensors(gaussian_tensors(30, 3, 4, 0.5)),
+                                     tr["frame_indices"].numpy(), tr["T_world_obj"].numpy(),
+                                     tr["visible"].numpy().astype(bool), (0.8, 0.6, 1.8), 7, "Pedestrian")
+    meta, tens = node.to_store()
+    nd = NodeData(node.name, "deformable", {k: v.detach() for k, v in tens.items()}, meta)
+    save_map(root, {k: v for k, v in m.manifest.items() if k != "nodes"}, list(m.nodes.values()) + [nd])
+    graph.register_map_evaluators()  # into the registry the autouse fixture isolated
+    out = export_usd(root, tmp_path / "d.usda")
+    stage = Usd.Stage.Open(str(out))
+    prim = stage.GetPrimAtPath("/Map/Dynamic/deformable_pedestrian_7")
+    assert prim.GetCustomData()["gsmap"]["deformation"] == "evaluator"
+    with torch.no_grad():
+        want = node.world(1.0).means.numpy()
+    np.testing.assert_allclose(read_splat(prim, 1)["positions"], want, atol=1e-5)
