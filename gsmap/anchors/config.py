@@ -24,7 +24,7 @@ class AnchorConfig(Config):
     descriptor: str = "vlad"                    # vlad (over the first pipeline's local features)
     vlad_k: int = 64                            # codebook size
     pca_dim: int = 0                            # PCA-whitening to this many dims (0 = off)
-    index: str = "auto"                         # faiss index: auto (flat up to 20k anchors, else hnsw), flat, hnsw
+    index: str = "auto"                         # faiss index: auto (flat up to 10k anchors, else ivf), flat, ivf, hnsw
     overwrite: bool = False                     # re-bake what exists
 
 

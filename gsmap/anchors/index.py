@@ -2,9 +2,12 @@
 product = cosine), and a KD-tree over anchor centres for prior-restricted
 retrieval.
 
-Small libraries use the exhaustive `IndexFlatIP` (exact, ~1 ms at 10k);
-larger ones an HNSW graph (`IndexHNSWFlat`, inner product), whose search cost
-grows with log N. Indexes are stored with `faiss.write_index` (faiss's own
+Small libraries use the exhaustive `IndexFlatIP` (exact; ~2 ms at 10k x 256-d
+on one core); larger ones an inverted file (`IndexIVFFlat`, inner product,
+nlist ~ 4 sqrt(N) cells, `IVF_NPROBE` of them searched), whose search cost grows
+with sqrt(N) and which builds in about a minute at 1M. An HNSW graph
+(`IndexHNSWFlat`, log N search) is available on request; it searches fast but
+takes ~20 min per million anchors to build on one core. Indexes are stored with `faiss.write_index` (faiss's own
 binary format, no pickle); the KD-tree is rebuilt from the centres at load.
 """
 from __future__ import annotations
@@ -18,15 +21,21 @@ from gsmap.io.atomic import atomic_path
 HNSW_M = 32               # graph degree: recall vs memory
 HNSW_EF_CONSTRUCTION = 80
 HNSW_EF_SEARCH = 96       # search beam: measured recall@1 >= 0.99 vs exact on bench data
-AUTO_FLAT_MAX = 20_000    # up to here exact search is under ~2 ms on one core
+AUTO_FLAT_MAX = 10_000    # up to here exact search is under ~2 ms on one core (256-d)
+IVF_NPROBE = 32           # cells searched per query
+IVF_TRAIN_PER_CELL = 32   # k-means training sample per cell
 
 
 def index_kind_for(n: int, kind: str = "auto") -> str:
-    if kind not in ("auto", "flat", "hnsw"):
-        raise ValueError(f"unknown index kind {kind!r} (auto, flat, hnsw)")
+    if kind not in ("auto", "flat", "ivf", "hnsw"):
+        raise ValueError(f"unknown index kind {kind!r} (auto, flat, ivf, hnsw)")
     if kind != "auto":
         return kind
-    return "flat" if n <= AUTO_FLAT_MAX else "hnsw"
+    return "flat" if n <= AUTO_FLAT_MAX else "ivf"
+
+
+def ivf_nlist(n: int) -> int:
+    return int(np.clip(round(4 * np.sqrt(max(n, 1))), 1, 65536))
 
 
 def build_index(vectors: np.ndarray, kind: str = "auto"):
@@ -38,6 +47,14 @@ def build_index(vectors: np.ndarray, kind: str = "auto"):
     k = index_kind_for(n, kind)
     if k == "flat":
         index = faiss.IndexFlatIP(d)
+    elif k == "ivf":
+        nlist = min(ivf_nlist(n), max(1, n // 8))
+        index = faiss.IndexIVFFlat(faiss.IndexFlatIP(d), d, nlist, faiss.METRIC_INNER_PRODUCT)
+        index.cp.seed = 0
+        m = min(n, nlist * IVF_TRAIN_PER_CELL)
+        sample = X if m == n else X[np.random.default_rng(0).choice(n, m, replace=False)]
+        index.train(sample)
+        index.nprobe = min(IVF_NPROBE, nlist)
     else:
         index = faiss.IndexHNSWFlat(d, HNSW_M, faiss.METRIC_INNER_PRODUCT)
         index.hnsw.efConstruction = HNSW_EF_CONSTRUCTION
@@ -49,7 +66,11 @@ def build_index(vectors: np.ndarray, kind: str = "auto"):
 def index_kind(index) -> str:
     import faiss
 
-    return "hnsw" if isinstance(index, faiss.IndexHNSW) else "flat"
+    if isinstance(index, faiss.IndexHNSW):
+        return "hnsw"
+    if isinstance(index, faiss.IndexIVF):
+        return "ivf"
+    return "flat"
 
 
 def write_index(index, path: str | Path) -> Path:
@@ -66,6 +87,8 @@ def read_index(path: str | Path):
     index = faiss.read_index(str(path))
     if isinstance(index, faiss.IndexHNSW):
         index.hnsw.efSearch = max(index.hnsw.efSearch, HNSW_EF_SEARCH)
+    elif isinstance(index, faiss.IndexIVF):
+        index.nprobe = max(index.nprobe, min(IVF_NPROBE, index.nlist))
     return index
 
 

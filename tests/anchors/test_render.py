@@ -1,0 +1,43 @@
+"""render_static_rgbd on a tiny map: depth against the known geometry, sky, cache."""
+import numpy as np
+import pytest
+
+from gsmap.anchors.render import render_static_rgbd, _cache, clear_cache
+from gsmap.geometry import invert_T, make_T
+from gsmap.io.map_store import load_map
+
+from anchor_fixtures import H, K, W
+
+
+def test_depth_matches_geometry_and_sky_fills_the_rest(tiny_map):
+    m = load_map(tiny_map)
+    T_world_cam = make_T(np.eye(3), [0.0, 0.0, 5.0])
+    rgb, depth, alpha = render_static_rgbd(m, K, invert_T(T_world_cam), W, H, backend="cpu")
+    assert rgb.shape == (H, W, 3) and depth.shape == (H, W) and alpha.shape == (H, W)
+    assert rgb.dtype == depth.dtype == alpha.dtype == np.float32
+    assert 0 <= rgb.min() and rgb.max() <= 1
+    # road pixels (bottom rows, centre columns): plane y = 1.5 -> z = 1.5 * fy / (v - cy)
+    v = np.arange(H)
+    rows = v[v > 50]
+    z_true = 1.5 * K[1, 1] / (rows - K[1, 2])
+    z = depth[rows, W // 2]
+    ok = np.isfinite(z)
+    assert ok.mean() > 0.9
+    assert np.median(np.abs(z[ok] - z_true[ok]) / z_true[ok]) < 0.05
+    # the top centre looks down the corridor past its walls (end at 40 m, top at -3 m): sky
+    assert not np.isfinite(depth[0, W // 2])
+    assert alpha[0, W // 2] < 0.5
+    assert rgb[0, W // 2, 2] > 0.8  # sky blue from the cube map
+    assert np.isfinite(depth[alpha >= 0.5]).all() and not np.isfinite(depth[alpha < 0.5]).any()
+
+
+def test_cached_and_repeatable(tiny_map):
+    clear_cache()
+    m = load_map(tiny_map)
+    T = invert_T(make_T(np.eye(3), [0.5, 0.0, 3.0]))
+    a = render_static_rgbd(m, K, T, W, H, backend="cpu")
+    assert len(_cache) == 1
+    b = render_static_rgbd(m, K, T, W, H, backend="cpu")
+    assert len(_cache) == 1
+    for x, y in zip(a, b):
+        assert np.array_equal(x, y)
