@@ -1,15 +1,12 @@
 """`gsmap info` (a map or a drive) and `gsmap masks` (dynamic masks from tracklets)."""
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 from typing import Any
 
 import click
 
 from gsmap_cli.common import emit_json, verbosity
-
-log = logging.getLogger("gsmap")
 
 
 def _drive_options(f):

@@ -2,7 +2,6 @@
 and TUM (`t tx ty tz qx qy qz qw`, '#' comments)."""
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,8 +10,6 @@ import numpy as np
 from gsmap.errors import InputError
 from gsmap.geometry import invert_T, make_T, quat_to_rotmat
 from gsmap.kitti.text import numeric_rows, read_text, rows_to_T
-
-log = logging.getLogger(__name__)
 
 POSE_FORMATS = ("auto", "kitti", "tum")
 
