@@ -44,14 +44,24 @@ def test_hnsw_recall_on_near_duplicates(vecs):
 def test_auto_kind_by_size():
     assert ix.index_kind_for(100) == "flat"
     assert ix.index_kind_for(ix.AUTO_FLAT_MAX) == "flat"
-    assert ix.index_kind_for(ix.AUTO_FLAT_MAX + 1) == "hnsw"
+    assert ix.index_kind_for(ix.AUTO_FLAT_MAX + 1) == "ivf"
     assert ix.index_kind_for(10, "hnsw") == "hnsw"
     with pytest.raises(ValueError):
-        ix.index_kind_for(10, "ivf")
+        ix.index_kind_for(10, "lsh")
+
+
+def test_ivf_recall_on_near_duplicates(vecs):
+    index = ix.build_index(vecs, "ivf")
+    assert ix.index_kind(index) == "ivf" and index.nprobe == min(ix.IVF_NPROBE, index.nlist)
+    rng = np.random.default_rng(4)
+    targets = rng.choice(len(vecs), 100, replace=False)
+    q = unit(vecs[targets] + 0.03 * rng.normal(size=(100, 32)))
+    hits = sum(int(ix.search(index, qq, 1)[0][0] == brute(vecs, qq, 1)[0][0]) for qq in q)
+    assert hits >= 95
 
 
 def test_write_read_round_trip(tmp_path, vecs):
-    for kind in ("flat", "hnsw"):
+    for kind in ("flat", "ivf", "hnsw"):
         index = ix.build_index(vecs[:500], kind)
         p = ix.write_index(index, tmp_path / f"{kind}.faiss")
         back = ix.read_index(p)
