@@ -211,6 +211,10 @@ def _remove_stale_nodes(root: Path, keep: set[str]) -> None:
 
 # ----------------------------------------------------------------------------- load
 
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not allowed in a manifest")
+
+
 def read_manifest(map_dir: str | Path) -> dict:
     """Parse and validate MAP/map.json (schema version first, then the schema)."""
     root = Path(map_dir)
@@ -222,7 +226,7 @@ def read_manifest(map_dir: str | Path) -> dict:
     if not mpath.is_file():
         raise InputError("not a gsmap map: map.json is missing", root, hint="build one with `gsmap build`")
     try:
-        manifest = json.loads(mpath.read_bytes().decode("utf-8"))
+        manifest = json.loads(mpath.read_bytes().decode("utf-8"), parse_constant=_no_constant)
     except OSError as e:
         raise InputError(f"cannot read map.json ({e.strerror or e})", mpath) from None
     except UnicodeDecodeError:
@@ -231,6 +235,8 @@ def read_manifest(map_dir: str | Path) -> dict:
         raise InputError(f"map.json is not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})", mpath) from None
     except RecursionError:
         raise InputError("map.json is nested too deeply", mpath) from None
+    except ValueError as e:  # NaN / Infinity constants
+        raise InputError(f"map.json is not valid JSON ({e})", mpath) from None
     check_schema_version(manifest, SCHEMA_VERSION, mpath)
     validate(manifest, "map", mpath)
     seen = set()
@@ -310,10 +316,11 @@ def summarize_map(map_dir: str | Path) -> dict:
         "anchors": None,
     }
     apath = root / "anchors" / "anchors.json"
-    if apath.is_file():
+    if apath.exists() or apath.is_symlink():
+        apath = safe_child(root, "anchors/anchors.json", manifest=apath)
         try:
-            a = json.loads(apath.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            a = json.loads(apath.read_text(encoding="utf-8"), parse_constant=_no_constant)
+        except (ValueError, UnicodeDecodeError, OSError, RecursionError) as e:
             raise InputError(f"anchors.json is not valid JSON ({e})", apath) from None
         entries = a.get("anchors", []) if isinstance(a, dict) else []
         feats = a.get("features", {}) if isinstance(a, dict) else {}

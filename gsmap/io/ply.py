@@ -48,10 +48,15 @@ def write_gaussians_ply(out: str | Path, params: dict[str, torch.Tensor]) -> Pat
     flat[:, o + 4:o + 8] = params["quats"].detach().cpu().numpy()
     header = "ply\nformat binary_little_endian 1.0\n" f"element vertex {N}\n"
     header += "".join(f"property float {n}\n" for n in names) + "end_header\n"
-    with atomic_path(out) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(header.encode("ascii"))
-            fh.write(arr.tobytes())
+    if Path(out).is_dir():
+        raise InputError("output is a folder; give a .ply file name", out)
+    try:
+        with atomic_path(out) as tmp:
+            with open(tmp, "wb") as fh:
+                fh.write(header.encode("ascii"))
+                fh.write(arr.tobytes())
+    except OSError as e:
+        raise InputError(f"cannot write the PLY ({e.strerror or e})", out) from None
     return Path(out)
 
 

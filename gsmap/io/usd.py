@@ -210,10 +210,15 @@ def export_usd(map_dir: str | Path, out: str | Path, *, frames: tuple[int, int] 
     ext = out.suffix.lower()
     if ext not in (".usda", ".usdc", ".usdz", ".usd"):
         raise InputError(f"unknown USD extension {out.suffix!r}; use .usda, .usdc or .usdz", out)
+    if out.is_dir():
+        raise InputError("output is a folder; give a file name ending in .usda, .usdc or .usdz", out)
     m = load_map(map_dir)
     first, last = _parse_frames(frames, frame_range(m.manifest, m.nodes))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{out.stem}.", dir=out.parent))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{out.stem}.", dir=out.parent))
+    except OSError as e:
+        raise InputError(f"cannot write next to the output ({e.strerror or e})", out) from None
     try:
         layer_name = out.stem + (".usdc" if ext == ".usdz" else ext)
         stage_path = work / layer_name

@@ -355,3 +355,34 @@ def test_evaluator_without_sh_gets_box_rotated_sh(tiny_map):
     a = load_gaussians(m, frame=1, static=False, evaluators={"deformable": ev})["sh"][-20:, :4]
     b = load_gaussians(m, frame=1, static=False, evaluators={"deformable": None})["sh"][-20:, :4]
     assert torch.allclose(a, b, atol=1e-6) and not torch.allclose(a, node.tensors["sh"], atol=1e-3)
+
+
+def test_nan_constant_in_manifest_refused(tiny_map):
+    text = (tiny_map / "map.json").read_text().replace('"psnr": 27.5', '"psnr": NaN')
+    (tiny_map / "map.json").write_text(text)
+    _refused(tiny_map, "map.json", "NaN is not allowed")
+
+
+def test_anchors_symlink_out_of_folder_refused(tiny_map):
+    outside = tiny_map.parent / "anchors_elsewhere.json"
+    (tiny_map / "anchors" / "anchors.json").rename(outside)
+    os.symlink(outside, tiny_map / "anchors" / "anchors.json")
+    with pytest.raises(InputError, match="points outside the folder"):
+        summarize_map(tiny_map)
+
+
+def test_unwritable_output_is_an_input_error(tiny_map, tmp_path, capsys, monkeypatch):
+    import tempfile
+
+    def denied(*a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    rc, err = run_cli(["export", "ply", tiny_map, tmp_path], capsys)
+    assert rc == 2 and "is a directory" in err
+    monkeypatch.setattr(tempfile, "mkstemp", denied)  # a read-only output folder, simulated (tests may run as root)
+    monkeypatch.setattr(tempfile, "mkdtemp", denied)
+    rc, err = run_cli(["export", "ply", tiny_map, tmp_path / "x.ply"], capsys)
+    assert rc == 2 and "cannot write the PLY (Permission denied)" in err
+    rc, err = run_cli(["export", "usd", tiny_map, tmp_path / "x.usdc"], capsys)
+    assert rc == 2 and "cannot write" in err and "Permission denied" in err
+    assert not list(tmp_path.glob("x.*"))
