@@ -324,10 +324,13 @@ def summarize_map(map_dir: str | Path) -> dict:
             raise InputError(f"anchors.json is not valid JSON ({e})", apath) from None
         entries = a.get("anchors", []) if isinstance(a, dict) else []
         feats = a.get("features", {}) if isinstance(a, dict) else {}
+        index = a.get("index") if isinstance(a, dict) else None
         out["anchors"] = {
             "count": len(entries) if isinstance(entries, list) else 0,
             "extractors": sorted(feats) if isinstance(feats, dict) else list(feats) if isinstance(feats, list) else [],
-            "index": a.get("index") if isinstance(a, dict) else None,
+            "index": sorted(index) if isinstance(index, dict) else index,   # descriptor names
+            "default_extractor": a.get("default_extractor") if isinstance(a, dict) else None,
+            "default_descriptor": a.get("default_descriptor") if isinstance(a, dict) else None,
         }
     return out
 

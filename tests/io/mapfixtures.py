@@ -68,7 +68,7 @@ def make_map(root: Path, *, n_bg: int = 200, deg: int = 3, rigid: bool = True, s
         (root / "anchors").mkdir(exist_ok=True)
         (root / "anchors" / "anchors.json").write_text(json.dumps({"schema_version": 1, "anchors": entries,
                                                                    "features": {"xfeat": "features/xfeat.h5"},
-                                                                   "index": {"descriptor": "netvlad"}}))
+                                                                   "index": {"netvlad": {"path": "index/netvlad.faiss"}}}))
     return root
 
 

@@ -60,7 +60,7 @@ def test_round_trip_tensors_meta_manifest(tiny_map):
 def test_summary_counts_and_anchors(tiny_map):
     s = summarize_map(tiny_map)
     assert s["gaussians"]["total"] == 270 and s["node_counts"]["rigid"] == 1
-    assert s["anchors"]["count"] == 3 and s["anchors"]["extractors"] == ["xfeat"]
+    assert s["anchors"]["count"] == 3 and s["anchors"]["extractors"] == ["xfeat"] and s["anchors"]["index"] == ["netvlad"]
     assert s["metrics"] == {"psnr": 27.5} and s["frames"]["used"] == 9
 
 
