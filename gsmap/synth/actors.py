@@ -23,6 +23,7 @@ class Actor:
     reverse: bool                 # heading against the road direction
     param: int                    # first parameter row (colours)
     phase: float = 0.0            # gait phase (pedestrians)
+    z: float = 0.0                # height of the surface it stands on (sidewalks are raised)
     local: MeshBuilder | None = None   # rest-pose mesh in the actor frame (rigid actors)
 
     @property
@@ -38,7 +39,7 @@ class Actor:
 
     def pose(self, road: Road, t: float) -> np.ndarray:
         """[4,4] T_G_obj at time t (bottom centre of the box)."""
-        return road.frame(self.s_at(t), self.d, 0.0, reverse=self.reverse)
+        return road.frame(self.s_at(t), self.d, self.z, reverse=self.reverse)
 
     def mesh(self, road: Road, t: float, instance: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """World-space (verts [V,3], tris [T,3], tex [V,3], mat [T], param [T]) at time t."""
@@ -70,7 +71,7 @@ def car_mesh(size, param: int, truck: bool = False) -> MeshBuilder:
         mb.add(*box(I, (cl * 0.85, 0.88 * w, 0.05), (-0.06 * l, 0, h - 0.025)), M.PAINT, param)
         for sx, mat_light in ((0.5, 0), (-0.5, 1)):
             for sy in (-1, 1):
-                mb.add(*box(I, (0.04, 0.22 * w, 0.1), (sx * l + 0.01 * np.sign(sx), sy * 0.34 * w, z1 - 0.12)),
+                mb.add(*box(I, (0.04, 0.22 * w, 0.1), (sx * (l - 0.03), sy * 0.34 * w, z1 - 0.12)),
                        M.LAMP, param + 1 + mat_light)
     for sx in (-1, 1):
         for sy in (-1, 1):

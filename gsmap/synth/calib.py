@@ -86,8 +86,8 @@ IMU_TO_VELO = {
 
 
 def image_size(scale: float) -> tuple[int, int]:
-    """(width, height) of the rectified image at `scale` (round half up)."""
-    return int(np.floor(FULL_WIDTH * scale + 0.5)), int(np.floor(FULL_HEIGHT * scale + 0.5))
+    """(width, height) of the rectified image at `scale`: (round(1242 s), round(375 s))."""
+    return max(1, round(FULL_WIDTH * scale)), max(1, round(FULL_HEIGHT * scale))
 
 
 def _pixel_scale(sx: float, sy: float) -> np.ndarray:
@@ -134,7 +134,7 @@ def kitti_calib(scale: float) -> KittiCalib:
     """The 2011_09_26 calibration for images rendered at `scale`."""
     width, height = image_size(scale)
     S = _pixel_scale(width / FULL_WIDTH, height / FULL_HEIGHT)
-    raw_w, raw_h = int(np.floor(RAW_WIDTH * scale + 0.5)), int(np.floor(RAW_HEIGHT * scale + 0.5))
+    raw_w, raw_h = max(1, round(RAW_WIDTH * scale)), max(1, round(RAW_HEIGHT * scale))
     S_raw = _pixel_scale(raw_w / RAW_WIDTH, raw_h / RAW_HEIGHT)
     P, K_raw = {}, {}
     for cam, c in CAM_TO_CAM["cams"].items():

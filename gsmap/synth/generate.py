@@ -77,9 +77,7 @@ def synthesize(out_dir: str | Path, config: SynthConfig, overwrite: bool = False
     layout = make_layout(cfg)
     calib = C.kitti_calib(cfg.scale)
     W, H, K = calib.width, calib.height, calib.K
-    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0xD817]))
-    times = np.arange(cfg.frames) / cfg.fps + rng.uniform(-5e-4, 5e-4, cfg.frames)
-    times[0] = 0.0
+    times = frame_times(cfg)
     T_imu_cam = invert_T(calib.T_cam2_imu)
     T_imu_velo = calib.T_imu_velo
     T_G_imu = np.array([layout.T_G_imu(t) for t in times])
@@ -250,6 +248,23 @@ def _ordered(pool: ThreadPoolExecutor, fn, items, window: int):
         if k + window < len(items):
             futs.append(pool.submit(fn, items[k + window]))
         yield res
+
+
+def frame_times(cfg: SynthConfig) -> np.ndarray:
+    """[F] frame times (s): 10 Hz with the sub-millisecond jitter of a real trigger."""
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0xD817]))
+    times = np.arange(cfg.frames) / cfg.fps + rng.uniform(-5e-4, 5e-4, cfg.frames)
+    times[0] = 0.0
+    return times
+
+
+def generator_poses(cfg: SynthConfig) -> np.ndarray:
+    """[F,4,4] T_world_cam (camera 2, world = camera 2 at frame 0) exactly as the
+    generator places the cameras: what the written oxts and gt/poses.txt must give."""
+    layout = make_layout(cfg)
+    T_imu_cam = invert_T(C.kitti_calib(cfg.scale).T_cam2_imu)
+    T_G_cam = np.array([layout.T_G_imu(t) for t in frame_times(cfg)]) @ T_imu_cam
+    return invert_T(T_G_cam[0]) @ T_G_cam
 
 
 def _drain(pending: list) -> list:

@@ -245,7 +245,8 @@ def _trees(mb, P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb
                 r_max = 1.8 if small else 2.8
                 for _ in range(rng.integers(2, 5)):
                     r = rng.uniform(0.6, 1.0) * r_max
-                    c = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), trunk_h + 0.6 * r + rng.uniform(0, 1.2)])
+                    # canopy bottom above head height: pedestrians walk beneath
+                    c = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), trunk_h + 1.05 * r + rng.uniform(0, 1.0)])
                     B = T.copy()
                     B[:3, 3] = T[:3, :3] @ c + T[:3, 3]
                     mb.add(*blob(B, (r, r * rng.uniform(0.8, 1.1), r * rng.uniform(0.7, 1.0)), 2, rng), M.FOLIAGE, leaf)
@@ -381,5 +382,6 @@ def _pedestrians(P: _Params, rng, lay: Layout, cfg: SynthConfig, kerb: float, du
         shirt = P.add(*(c[rng.integers(len(c))] * rng.uniform(0.85, 1.1)))
         P.add(*(c[rng.integers(len(c))] * rng.uniform(0.7, 1.0)))
         P.add(*(np.array([0.85, 0.65, 0.5]) * rng.uniform(0.5, 1.05)))
-        out.append(Actor("Pedestrian", (0.95, 0.6, H), s0, d, speed, reverse, shirt, phase=rng.uniform(0, 2 * np.pi)))
+        out.append(Actor("Pedestrian", (0.95, 0.6, H), s0, d, speed, reverse, shirt, phase=rng.uniform(0, 2 * np.pi),
+                         z=cfg.kerb_height))
     return out
