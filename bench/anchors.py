@@ -1,0 +1,319 @@
+"""Benchmark of the anchor library (issue 5). Prints one JSON object and saves it
+to bench/results/anchors.json.
+
+    python bench/anchors.py --build             # synth + fast build if missing, bake, measure all
+    python bench/anchors.py --map MAP            # measure an existing map (its drive from map.json)
+    python bench/anchors.py --scaling-only       # only the retrieval-latency scaling test
+
+Keys: depth_median_rel_err (anchor depth vs the synthetic ground-truth depth, at
+anchors with offset 0, pixels finite in both), top1_recall / top5_recall (the
+synthetic query set: top-1 within 1.5 x spacing and 20 deg of the query, top-5
+holding the nearest such anchor), retrieval_ms per library size (synthetic
+unit descriptors, one query at a time, one thread), anchors_per_s (render +
+features + files at KITTI's full 1242x375), mb_per_km, machine.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def machine() -> dict:
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "torch": torch.__version__,
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+
+
+# ----------------------------------------------------------------------------- scaling
+
+def scaling(sizes: list[int], dim: int, n_queries: int = 200, seed: int = 0) -> dict:
+    """Latency of one query against libraries of synthetic unit descriptors.
+
+    Queries are noisy copies of library vectors (cosine ~0.9 to their source);
+    recall_at_1 is against exact search. The index kind is what bake-anchors
+    picks automatically for that size.
+    """
+    import faiss
+
+    from gsmap.anchors import index as ix
+
+    out: dict[str, dict] = {}
+    rng = np.random.default_rng(seed)
+    for n in sizes:
+        X = rng.standard_normal((n, dim), dtype=np.float32)
+        X /= np.linalg.norm(X, axis=1, keepdims=True)
+        src = rng.choice(n, n_queries, replace=False)
+        Q = X[src] + (0.5 / math.sqrt(dim)) * rng.standard_normal((n_queries, dim), dtype=np.float32)
+        Q /= np.linalg.norm(Q, axis=1, keepdims=True)
+        faiss.omp_set_num_threads(2)
+        t0 = time.perf_counter()
+        index = ix.build_index(X, "auto")
+        build_s = time.perf_counter() - t0
+        flat = faiss.IndexFlatIP(dim)
+        flat.add(X)
+        exact = flat.search(Q, 1)[1][:, 0]
+        del flat
+        faiss.omp_set_num_threads(1)
+        for q in Q[:10]:  # warm-up
+            ix.search(index, q, 5)
+        times, hits = [], 0
+        for q, e in zip(Q, exact):
+            t0 = time.perf_counter()
+            ids, _ = ix.search(index, q, 5)
+            times.append((time.perf_counter() - t0) * 1000)
+            hits += int(len(ids) and ids[0] == e)
+        out[_size_key(n)] = {"ms": round(float(np.median(times)), 4), "p95_ms": round(float(np.percentile(times, 95)), 4),
+                             "kind": ix.index_kind(index), "dim": dim, "build_s": round(build_s, 2),
+                             "recall_at_1_vs_exact": round(hits / n_queries, 4)}
+        print(f"scaling {n}: {out[_size_key(n)]}", file=sys.stderr, flush=True)
+        del X, index
+    faiss.omp_set_num_threads(os.cpu_count() or 1)
+    return out
+
+
+def _size_key(n: int) -> str:
+    return f"{n // 1_000_000}M" if n >= 1_000_000 and n % 1_000_000 == 0 else (f"{n // 1000}k" if n % 1000 == 0 else str(n))
+
+
+# ----------------------------------------------------------------------------- build what is needed
+
+def ensure_map(work: Path, preset: str, frames: int, scale: float) -> Path:
+    from gsmap.config import resolve
+    from gsmap.synth import PRESETS as SYNTH, synthesize
+    from gsmap.train import PRESETS as BUILD, build_map
+
+    map_dir = work / f"map_{preset}"
+    if (map_dir / "map.json").is_file():
+        return map_dir
+    drive = work / f"drive_{preset}"
+    from gsmap.synth import DRIVE_NAME
+
+    drive_dir = drive / DRIVE_NAME
+    if not (drive_dir / "queries" / "queries.json").is_file():
+        t0 = time.perf_counter()
+        drive_dir = synthesize(drive, resolve(SYNTH, preset, frames=frames, scale=scale), overwrite=True)
+        print(f"synth {preset}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    build_map(drive_dir, map_dir, resolve(BUILD, "fast"), overwrite=True)
+    print(f"build {preset}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    return map_dir
+
+
+# ----------------------------------------------------------------------------- accuracy
+
+def depth_error(lib, drive: Path) -> dict:
+    from gsmap.io.exr import read_depth_exr
+
+    rel = []
+    for a in lib.anchors:
+        if a.offset["lateral_m"] != 0 or a.offset["yaw_deg"] != 0:
+            continue
+        gt_path = drive / "gt" / "depth" / f"{a.source_frame:010d}.exr"
+        if not gt_path.is_file():
+            continue
+        gt = read_depth_exr(gt_path)
+        d = lib.depth(a.name)
+        if gt.shape != d.shape:
+            import cv2
+
+            gt = cv2.resize(gt, (d.shape[1], d.shape[0]), interpolation=cv2.INTER_NEAREST)
+        ok = np.isfinite(gt) & np.isfinite(d) & (gt > 0)
+        rel.append(np.abs(d[ok] - gt[ok]) / gt[ok])
+    if not rel:
+        return {"depth_median_rel_err": None, "depth_anchors": 0}
+    r = np.concatenate(rel)
+    return {"depth_median_rel_err": round(float(np.median(r)), 5), "depth_p90_rel_err": round(float(np.percentile(r, 90)), 5),
+            "depth_anchors": len(rel)}
+
+
+def retrieval_recall(lib, drive: Path, pipeline: str, spacing: float) -> dict:
+    from gsmap.features import get_pipeline
+    from gsmap.geometry import yaw_of
+    from gsmap.io.images import read_rgb
+
+    qj = json.loads((drive / "queries" / "queries.json").read_text())
+    extractor, _ = get_pipeline(pipeline, max_keypoints=lib.manifest["features"][lib.default_extractor].get("max_keypoints"))
+    centres = np.array([a.centre for a in lib.anchors])
+    yaws = np.array([yaw_of(a.T_world_cam) for a in lib.anchors])
+    top1 = top5 = 0
+    rows = []
+    ms = []
+    for q in qj["queries"]:
+        T = np.asarray(q["T_world_cam"], np.float64)
+        img = read_rgb(drive / "queries" / q["image"])
+        f = extractor.extract(img)
+        t0 = time.perf_counter()
+        g = lib.global_descriptor(f, extractor=extractor.name)
+        top = lib.retrieve(g, 5, extractor=extractor.name)
+        ms.append((time.perf_counter() - t0) * 1000)
+        dist = np.linalg.norm(centres - T[:3, 3], axis=1)
+        dyaw = np.degrees(np.abs(np.arctan2(np.sin(yaws - yaw_of(T)), np.cos(yaws - yaw_of(T)))))
+        good = (dist <= 1.5 * spacing) & (dyaw <= 20.0)
+        heading_ok = np.nonzero(dyaw <= 20.0)[0]
+        nearest = int(heading_ok[np.argmin(dist[heading_ok])]) if len(heading_ok) else -1
+        ids = [i for i, _ in top]
+        ok1 = bool(ids and good[ids[0]])
+        ok5 = nearest in ids
+        top1 += ok1
+        top5 += ok5
+        rows.append({"query": q["name"], "top1": lib.anchors[ids[0]].name if ids else None,
+                     "top1_dist_m": round(float(dist[ids[0]]), 2) if ids else None, "ok1": ok1, "ok5": ok5})
+    n = max(1, len(qj["queries"]))
+    return {"top1_recall": round(top1 / n, 4), "top5_recall": round(top5 / n, 4), "queries": len(qj["queries"]),
+            "query_retrieval_ms": round(float(np.median(ms)), 3) if ms else None,
+            "failures": [r for r in rows if not (r["ok1"] and r["ok5"])][:20]}
+
+
+def throughput(map_dir: Path, lib, pipeline: str, n: int = 8, full_size=(1242, 375)) -> dict:
+    """Anchors per second at KITTI's full resolution: render + features + the three files."""
+    import tempfile
+
+    from gsmap.anchors.bake import _quantise, _write_alpha
+    from gsmap.anchors.features_io import write_staged
+    from gsmap.anchors.render import render_static_rgbd
+    from gsmap.features import get_pipeline
+    from gsmap.geometry import invert_T
+    from gsmap.io.exr import write_depth_exr
+    from gsmap.io.images import write_rgb
+    from gsmap.io.map_store import load_map
+    from gsmap.reloc.locate import scaled_intrinsics
+
+    m = load_map(map_dir)
+    cam = m.manifest["camera"]
+    K = scaled_intrinsics(np.asarray(cam["K"]), (cam["width"], cam["height"]), full_size)
+    extractor, _ = get_pipeline(pipeline, max_keypoints=4096)
+    poses = [lib.anchors[i].T_world_cam for i in np.linspace(0, len(lib) - 1, n + 1).astype(int)]
+    with tempfile.TemporaryDirectory() as td:
+        td = Path(td)
+        render_static_rgbd(m, K, invert_T(poses[0]), *full_size)  # warm-up (JIT, cache)
+        t0 = time.perf_counter()
+        t_render = t_feat = 0.0
+        for i, T in enumerate(poses[1:]):
+            a = time.perf_counter()
+            rgb, depth, alpha = render_static_rgbd(m, K, invert_T(T), *full_size)
+            b = time.perf_counter()
+            q = _quantise(rgb)
+            write_rgb(td / f"{i}.png", q)
+            write_depth_exr(td / f"{i}.exr", depth)
+            _write_alpha(td / f"{i}_a.png", alpha)
+            c = time.perf_counter()
+            write_staged(td / f"{i}.safetensors", extractor.extract(q))
+            t_render += b - a
+            t_feat += time.perf_counter() - c
+        dt = time.perf_counter() - t0
+    return {"anchors_per_s": round(n / dt, 3), "full_res_render_ms": round(1000 * t_render / n, 1),
+            "full_res_features_ms": round(1000 * t_feat / n, 1), "full_res_size": list(full_size)}
+
+
+def library_size(map_dir: Path, lib) -> dict:
+    root = map_dir / "anchors"
+    total = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    c = np.array([np.asarray(t)[:3, 3] for t in json.loads((map_dir / "map.json").read_text())["trajectory"]])
+    km = float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) / 1000.0
+    by_kind = {}
+    for kind in ("rgb", "depth", "alpha", "features", "index"):
+        by_kind[kind] = round(sum(p.stat().st_size for p in (root / kind).rglob("*") if p.is_file()) / 1e6, 2)
+    return {"mb_per_km": round(total / 1e6 / km, 1) if km > 0 else None, "library_mb": round(total / 1e6, 2),
+            "path_km": round(km, 4), "anchors": len(lib), "mb_by_kind": by_kind,
+            "image_size": [lib.anchors[0].width, lib.anchors[0].height]}
+
+
+def accuracy(map_dir: Path, cfg, overwrite: bool) -> dict:
+    from gsmap.anchors.bake import bake_anchors
+    from gsmap.anchors.store import AnchorLibrary
+
+    t0 = time.perf_counter()
+    bake_anchors(map_dir, cfg.replace(overwrite=overwrite))
+    bake_s = time.perf_counter() - t0
+    lib = AnchorLibrary.load(map_dir)
+    src = json.loads((map_dir / "map.json").read_text())["source"]["path"]
+    drive = Path(src)
+    res = {"bake_s": round(bake_s, 1), "bake_anchors_per_s_map_res": round(len(lib) / bake_s, 3) if overwrite else None}
+    res.update(library_size(map_dir, lib))
+    res.update(depth_error(lib, drive))
+    if (drive / "queries" / "queries.json").is_file():
+        res.update(retrieval_recall(lib, drive, cfg.features[0], cfg.spacing))
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--build", action="store_true", help="synthesize and build the maps that are missing")
+    ap.add_argument("--map", type=Path, action="append", default=[], help="measure this map (repeatable)")
+    ap.add_argument("--work", type=Path, default=Path(os.environ.get("GSMAP_BENCH_WORK", "/tmp/gsmap_bench_anchors")))
+    ap.add_argument("--presets", default="town", help="synthetic presets to build with --build")
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--scale", type=float, default=0.5)
+    ap.add_argument("--anchor-preset", default="default")
+    ap.add_argument("--set", action="append", default=[], help="AnchorConfig override key=value (JSON value)")
+    ap.add_argument("--sizes", default="1000,10000,100000,1000000")
+    ap.add_argument("--dim", type=int, default=256, help="descriptor dims of the scaling test")
+    ap.add_argument("--scaling-only", action="store_true")
+    ap.add_argument("--no-scaling", action="store_true")
+    ap.add_argument("--no-overwrite", action="store_true", help="reuse an existing bake")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "anchors.json")
+    args = ap.parse_args()
+    os.environ.setdefault("GSMAP_NO_PROGRESS", "1")
+
+    from gsmap.anchors.config import PRESETS
+    from gsmap.config import resolve
+
+    over = {}
+    for kv in args.set:
+        k, _, v = kv.partition("=")
+        val = json.loads(v)
+        over[k] = tuple(val) if isinstance(val, list) else val
+    cfg = resolve(PRESETS, args.anchor_preset, **over)
+    result: dict = {"config": cfg.to_dict(), "machine": machine()}
+    if not args.scaling_only:
+        maps = list(args.map)
+        if args.build:
+            args.work.mkdir(parents=True, exist_ok=True)
+            maps += [ensure_map(args.work, p, args.frames, args.scale) for p in args.presets.split(",")]
+        per_map = {}
+        for m in maps:
+            r = accuracy(m, cfg, overwrite=not args.no_overwrite)
+            from gsmap.anchors.store import AnchorLibrary
+
+            r.update(throughput(m, AnchorLibrary.load(m), cfg.features[0]))
+            per_map[m.name] = r
+            print(f"{m.name}: {json.dumps({k: v for k, v in r.items() if k != 'failures'})}", file=sys.stderr, flush=True)
+        if per_map:
+            result["maps"] = per_map
+            first = next(iter(per_map.values()))
+            for k in ("depth_median_rel_err", "top1_recall", "top5_recall", "anchors_per_s", "mb_per_km"):
+                vals = [r.get(k) for r in per_map.values() if r.get(k) is not None]
+                result[k] = (min(vals) if k in ("top1_recall", "top5_recall", "anchors_per_s") else max(vals)) if vals else first.get(k)
+    if not args.no_scaling:
+        sc = scaling([int(s) for s in args.sizes.split(",")], args.dim)
+        result["retrieval_ms"] = {k: v["ms"] for k, v in sc.items()}
+        result["retrieval_detail"] = sc
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    from gsmap.io.atomic import atomic_write_json
+
+    atomic_write_json(args.out, result)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
