@@ -106,3 +106,12 @@ def test_image_round_trip_and_formats(tmp_path):
     (tmp_path / "t.png").write_bytes(b"\x89PNG\r\n\x1a\n trunc")
     with pytest.raises(InputError, match="t.png"):
         read_rgb(tmp_path / "t.png")
+
+
+def test_atomic_files_get_normal_permissions(tmp_path):
+    old = os.umask(0o022)
+    try:
+        atomic_write_json(tmp_path / "p.json", {})
+    finally:
+        os.umask(old)
+    assert (tmp_path / "p.json").stat().st_mode & 0o777 == 0o644
