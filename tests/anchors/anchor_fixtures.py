@@ -63,3 +63,23 @@ def make_map(map_dir, n_frames: int = 12, step: float = 1.0, seed: int = 0):
     return map_dir
 
 
+
+
+def add_rigid_car(map_dir, frames: int = 12):
+    """Re-save a map with a rigid node: a white block 8 m ahead of each frame's camera."""
+    from gsmap.io.map_store import NodeData, load_map, save_map
+
+    m = load_map(map_dir)
+    g = np.stack(np.meshgrid(np.linspace(-1, 1, 9), np.linspace(-0.7, 0.7, 7), [0.0]), -1).reshape(-1, 3)
+    n = len(g)
+    sh = torch.zeros(n, 1, 3)
+    sh[:, 0] = (1.0 - 0.5) / 0.28209479
+    T = np.stack([make_T(np.eye(3), [0.0, 0.5, i + 8.0]) for i in range(frames)])
+    car = NodeData("rigid_car_1", "rigid", {
+        "means": torch.from_numpy(g).float(), "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
+        "log_scales": torch.full((n, 3), float(np.log(0.15))), "opacity_logits": torch.full((n,), 5.0), "sh": sh,
+        "frame_indices": torch.arange(frames), "T_world_obj": torch.from_numpy(T),
+        "visible": torch.ones(frames, dtype=torch.uint8)}, {"instance_id": 1, "label": "Car", "size": [2.0, 1.4, 1.4]})
+    manifest = {k: v for k, v in m.manifest.items() if k not in ("nodes", "schema_version", "gsmap_version")}
+    save_map(map_dir, manifest, list(m.nodes.values()) + [car])
+    return map_dir

@@ -41,3 +41,19 @@ def test_cached_and_repeatable(tiny_map):
     assert len(_cache) == 1
     for x, y in zip(a, b):
         assert np.array_equal(x, y)
+
+
+def test_dynamic_nodes_only_with_dynamic(tmp_path):
+    from anchor_fixtures import add_rigid_car, make_map
+
+    m = load_map(add_rigid_car(make_map(tmp_path / "MAP")))
+    T = invert_T(make_T(np.eye(3), [0.0, 0.0, 3.0]))
+    _, d_static, _ = render_static_rgbd(m, K, T, W, H, backend="cpu")
+    rgb, d_dyn, _ = render_static_rgbd(m, K, T, W, H, backend="cpu", with_dynamic_frame=3)
+    # frame 3: the block sits at z = 11, 8 m in front of this camera; the static render sees past it
+    c = (H // 2 + 4, W // 2)
+    assert d_dyn[c] == pytest.approx(8.0, abs=0.3)
+    assert not np.isfinite(d_static[c]) or d_static[c] > 12.0
+    assert rgb[c].min() > 0.9
+    _, d_dyn5, _ = render_static_rgbd(m, K, T, W, H, backend="cpu", with_dynamic_frame=5)
+    assert d_dyn5[c] == pytest.approx(10.0, abs=0.3)
