@@ -11,18 +11,28 @@ import numpy as np
 _M1, _M2, _M3 = np.int32(0x27D4EB2D), np.int32(0x165667B1), np.int32(0x5BD1E995)
 
 
+def _mix(h: np.ndarray) -> np.ndarray:
+    """Avalanche an int32 hash (xor-shift-multiply) -> float32 in [0, 1)."""
+    with np.errstate(over="ignore"):
+        h = h ^ (h >> 15)
+        h *= _M3
+        h ^= h >> 13
+        h *= _M1
+        h ^= h >> 16
+    return (h & 0xFFFFFF).astype(np.float32) * np.float32(1.0 / 16777216.0)
+
+
+def _seed_term(seed: int) -> np.int32:
+    return np.int32(seed * 0x3C6EF372 & 0x7FFFFFFF)
+
+
 def _hash(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray | None, seed: int) -> np.ndarray:
     """int32 lattice coordinates -> float32 in [0, 1) (wrapping int32 arithmetic)."""
     with np.errstate(over="ignore"):
-        h = ix * _M1 + iy * _M2 + np.int32(seed * 0x3C6EF372 & 0x7FFFFFFF)
+        h = ix * _M1 + iy * _M2 + _seed_term(seed)
         if iz is not None:
             h = h + iz * np.int32(0x2F0F1F3)
-        h = h ^ (h >> 15)
-        h = h * _M3
-        h = h ^ (h >> 13)
-        h = h * _M1
-        h = h ^ (h >> 16)
-    return (h & 0xFFFFFF).astype(np.float32) * np.float32(1.0 / 16777216.0)
+    return _mix(h)
 
 
 def _fade(t: np.ndarray) -> np.ndarray:
@@ -32,12 +42,15 @@ def _fade(t: np.ndarray) -> np.ndarray:
 def noise2(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
     """2D value noise in [0,1], smooth, unit lattice. x, y: float arrays [N]."""
     fx, fy = np.floor(x), np.floor(y)
-    ix, iy = fx.astype(np.int32), fy.astype(np.int32)
+    with np.errstate(over="ignore"):
+        hx = fx.astype(np.int32) * _M1
+        hy = fy.astype(np.int32) * _M2 + _seed_term(seed)
+        h00 = hx + hy
+        a = _mix(h00)
+        b = _mix(h00 + _M1)
+        c = _mix(h00 + _M2)
+        d = _mix(h00 + (_M1 + _M2))
     tx, ty = _fade((x - fx).astype(np.float32)), _fade((y - fy).astype(np.float32))
-    a = _hash(ix, iy, None, seed)
-    b = _hash(ix + 1, iy, None, seed)
-    c = _hash(ix, iy + 1, None, seed)
-    d = _hash(ix + 1, iy + 1, None, seed)
     ab = a + (b - a) * tx
     cd = c + (d - c) * tx
     return ab + (cd - ab) * ty

@@ -58,7 +58,7 @@ def albedo(mat: np.ndarray, prm: np.ndarray, tex: np.ndarray, pos: np.ndarray, f
     out = np.zeros((len(mat), 3), F32)
     seed = lay.tex_seed
     c = F32(lay.cfg.texture_contrast)
-    for m in np.unique(mat):
+    for m in np.nonzero(np.bincount(mat, minlength=1))[0]:
         i = np.nonzero(mat == m)[0]
         fn = _SHADERS.get(int(m))
         if fn is None:
@@ -139,8 +139,8 @@ def _facade(prm, tex, pos, fp, seed, c, lay):
     floor_h, spacing, win_w, win_h = prm[:, 4], prm[:, 5], prm[:, 6], prm[:, 7]
     height = prm[:, 15]
     n = len(u)
-    stain = _bfbm2(u + bseed, z, seed, 0.35, 4, fp)
-    grain = _bfbm2(u + bseed, z, seed + 1, 6.0, 3, fp)
+    stain = _bfbm2(u + bseed, z, seed, 0.35, 3, fp)
+    grain = _bfbm2(u + bseed, z, seed + 1, 6.0, 2, fp, lac=2.9)
     g = 1.0 + c * (0.35 * stain + 0.25 * grain)
     # bricks
     bh, bl = 0.075, 0.25
