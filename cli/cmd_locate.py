@@ -106,13 +106,16 @@ def locate_cmd(map_dir, query, preset, features, topk, prior, prior_pose, intrin
 @click.argument("queries", type=click.Path(path_type=Path))
 @click.option("--features", default=None, help="Comma-separated pipelines to compare, e.g. sift+nn,aliked+lightglue.")
 @click.option("--preset", default="default", type=click.Choice(["default", "fast", "accurate"]))
-@click.option("--method", default="gsmap", type=click.Choice(["gsmap", "single-shot"]),
-              help="gsmap: full render-and-refine; single-shot: stop after the first PnP.")
+@click.option("--method", default="gsmap", type=click.Choice(["gsmap", "single-shot", "sfm"]),
+              help="gsmap: full render-and-refine; single-shot: stop after the first PnP; "
+                   "sfm: hloc-style baseline against a triangulated model (--points).")
+@click.option("--points", "points_dir", type=click.Path(path_type=Path), default=None,
+              help="Triangulated model for --method sfm (from `gsmap triangulate`) [MAP, or MAP/points].")
 @click.option("--limit", type=int, default=None, help="Only the first N queries.")
 @click.option("-o", "--out", type=click.Path(path_type=Path), default=None, help="Output folder (default MAP/eval).")
 @click.option("--weights", type=click.Path(path_type=Path), default=None)
 @verbosity
-def eval_cmd(map_dir, queries, features, preset, method, limit, out, weights):
+def eval_cmd(map_dir, queries, features, preset, method, points_dir, limit, out, weights):
     """Localize a folder of queries with ground truth (poses.txt); metrics, report and plots."""
     from gsmap import progress
     from gsmap.reloc.evaluate import evaluate, format_table
@@ -121,7 +124,7 @@ def eval_cmd(map_dir, queries, features, preset, method, limit, out, weights):
     names = [s.strip() for s in features.split(",")] if features else [base.features]
     configs = {n: base.replace(features=n) for n in names}
     metrics = evaluate(map_dir, queries, out or map_dir / "eval", configs=configs, method=method, limit=limit,
-                       progress=progress.bar)
+                       progress=progress.bar, points_dir=points_dir)
     click.echo(format_table(metrics))
 
 

@@ -23,7 +23,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 # (translation m, rotation deg) thresholds: the paper's Figure 7 and wider ones.
 RECALL_THRESHOLDS = [(0.01, 1.0), (0.05, 0.5), (0.10, 1.0), (0.25, 2.0), (0.50, 5.0)]
 FALSE_POSITIVE_M = 0.50
-METHODS = ("gsmap", "single-shot")
+METHODS = ("gsmap", "single-shot", "sfm")
 
 
 def read_kitti_poses(path: Path) -> np.ndarray:
@@ -95,9 +95,12 @@ def summarize_errors(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def evaluate(map_dir: Path, queries_dir: Path, out_dir: Path, *, configs: dict[str, LocateConfig],
              method: str = "gsmap", limit: int | None = None,
-             progress: Callable | None = None) -> dict[str, Any]:
+             progress: Callable | None = None, points_dir: Path | None = None) -> dict[str, Any]:
     """Localize every query with each named config; write metrics.json, report.md,
-    per-query results and plots to `out_dir`. Returns the metrics."""
+    per-query results and plots to `out_dir`. Returns the metrics.
+
+    method "sfm" localizes against a triangulated model (gsmap.sfm.SfmSession):
+    `points_dir`, else `map_dir` itself or `map_dir/points`."""
     from gsmap.io.images import read_rgb
     from gsmap.reloc.locate import LocateSession
 
@@ -114,7 +117,12 @@ def evaluate(map_dir: Path, queries_dir: Path, out_dir: Path, *, configs: dict[s
     for label, cfg in configs.items():
         if method == "single-shot":
             cfg = replace(cfg, max_iters=0)
-        session = LocateSession(map_dir, cfg)
+        if method == "sfm":
+            from gsmap.sfm.baseline import SfmSession
+
+            session = SfmSession(points_dir if points_dir is not None else map_dir, cfg)
+        else:
+            session = LocateSession(map_dir, cfg)
         rows = []
         it = progress(list(zip(images, poses)), desc=f"eval {label}") if progress else zip(images, poses)
         for img_path, T_gt in it:
