@@ -152,6 +152,14 @@ def init_graph(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: Ini
     boxes = boxes_by_frame(rigid_inst + person_inst)
     bgp = background_points(drive, frame_ids, s, init_s, boxes, images, sky)
     scales = knn_scales(bgp.xyz, min_scale=0.01, max_scale=max(2.0, 0.02 * init_s.far_radius))
+    # Sparse (random, far) points get big kNN scales; a Gaussian a few metres from a
+    # camera must not cover the whole image (slow, and it smears): cap the scale at
+    # 3% of the distance to the nearest training camera (~10 px at KITTI's focal/2).
+    from scipy.spatial import cKDTree
+
+    cams = np.array([drive.frames[i].T_world_cam[:3, 3] for i in frame_ids])
+    dcam, _ = cKDTree(cams).query(bgp.xyz, k=1)
+    scales = np.minimum(scales, np.maximum(0.03 * dcam, 0.01))
     bg = BackgroundNode(GaussianSet.from_points(bgp.xyz, bgp.rgb, sh_degree=s.sh_degree,
                                                 init_opacity=s.init_opacity, scales=scales), scene_extent)
     dyn = []

@@ -24,22 +24,31 @@ def sh0_to_rgb(dc: torch.Tensor) -> torch.Tensor:
     return dc * C0 + 0.5
 
 
+def sh_basis(dirs: torch.Tensor, degree: int) -> torch.Tensor:
+    """Real SH basis Y_k(dir) [N,(degree+1)^2] of unit directions [N,3] (3DGS's signs)."""
+    x, y, z = dirs[:, 0], dirs[:, 1], dirs[:, 2]
+    cols = [torch.full_like(x, C0)]
+    if degree >= 1:
+        cols += [-C1 * y, C1 * z, -C1 * x]
+    if degree >= 2:
+        xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
+        cols += [C2[0] * xy, C2[1] * yz, C2[2] * (2 * zz - xx - yy), C2[3] * xz, C2[4] * (xx - yy)]
+        if degree >= 3:
+            cols += [C3[0] * y * (3 * xx - yy), C3[1] * xy * z, C3[2] * y * (4 * zz - xx - yy),
+                     C3[3] * z * (2 * zz - 3 * xx - 3 * yy), C3[4] * x * (4 * zz - xx - yy),
+                     C3[5] * z * (xx - yy), C3[6] * x * (xx - 3 * yy)]
+    return torch.stack(cols, 1)
+
+
 def eval_sh(sh: torch.Tensor, dirs: torch.Tensor, degree: int) -> torch.Tensor:
     """sh [N,K,3], dirs [N,3] unit view directions (camera -> Gaussian) ->
-    rgb [N,3] (>= 0), using the first (degree+1)^2 coefficients."""
-    res = C0 * sh[:, 0]
-    if degree >= 1 and sh.shape[1] >= 4:
-        x, y, z = dirs[:, 0:1], dirs[:, 1:2], dirs[:, 2:3]
-        res = res - C1 * y * sh[:, 1] + C1 * z * sh[:, 2] - C1 * x * sh[:, 3]
-        if degree >= 2 and sh.shape[1] >= 9:
-            xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
-            res = (res + C2[0] * xy * sh[:, 4] + C2[1] * yz * sh[:, 5]
-                   + C2[2] * (2 * zz - xx - yy) * sh[:, 6] + C2[3] * xz * sh[:, 7]
-                   + C2[4] * (xx - yy) * sh[:, 8])
-            if degree >= 3 and sh.shape[1] >= 16:
-                res = (res + C3[0] * y * (3 * xx - yy) * sh[:, 9] + C3[1] * xy * z * sh[:, 10]
-                       + C3[2] * y * (4 * zz - xx - yy) * sh[:, 11]
-                       + C3[3] * z * (2 * zz - 3 * xx - 3 * yy) * sh[:, 12]
-                       + C3[4] * x * (4 * zz - xx - yy) * sh[:, 13]
-                       + C3[5] * z * (xx - yy) * sh[:, 14] + C3[6] * x * (xx - 3 * yy) * sh[:, 15])
-    return torch.clamp(res + 0.5, min=0.0)
+    rgb [N,3] (>= 0), using the first (degree+1)^2 coefficients. One batched
+    product, so the backward pass is one op too (slicing sh per coefficient
+    would allocate a full-size zero gradient per coefficient)."""
+    degree = min(degree, int(round(sh.shape[1] ** 0.5)) - 1)
+    k = (degree + 1) ** 2
+    if k == 1:
+        return torch.clamp(C0 * sh[:, 0] + 0.5, min=0.0)
+    # The basis does not need a gradient: directions are detached upstream.
+    basis = sh_basis(dirs, degree)
+    return torch.clamp(torch.bmm(basis[:, None, :], sh[:, :k]).squeeze(1) + 0.5, min=0.0)

@@ -76,16 +76,16 @@ def total_loss(rgb: torch.Tensor, gt: torch.Tensor, *, lambda_ssim: float, depth
     lo1 = l1(rgb, gt)
     ls = 1 - ssim(rgb, gt)
     loss = (1 - lambda_ssim) * lo1 + lambda_ssim * ls
-    terms = {"l1": float(lo1), "ssim": float(1 - ls)}
+    terms = {"l1": float(lo1.detach()), "ssim": float(1 - ls.detach())}
     if lidar is not None and depth is not None and lambda_depth > 0:
         ld = depth_loss(depth, lidar)
         loss = loss + lambda_depth * ld
-        terms["depth"] = float(ld)
+        terms["depth"] = float(ld.detach())
     if sky is not None and alpha is not None and lambda_opacity > 0:
         lo = opacity_loss(alpha, sky)
         loss = loss + lambda_opacity * lo
-        terms["opacity"] = float(lo)
+        terms["opacity"] = float(lo.detach())
     if reg is not None:
         loss = loss + reg
-        terms["reg"] = float(reg)
+        terms["reg"] = float(reg.detach())
     return loss, terms

@@ -129,16 +129,21 @@ def _clean_metrics(x):
     return x
 
 
-def build_map(drive_path, map_dir: Path, config: BuildConfig, *, resume: bool = False,
+def build_map(drive_path, map_dir: Path, config: BuildConfig, *, resume: bool = False, overwrite: bool = False,
               preset: str | None = None) -> Path:
     """Train a map of the drive at `drive_path` (a folder any reader knows, or a
-    `Drive`) into `map_dir`; returns MAP/map.json."""
+    `Drive`) into `map_dir`; returns `map_dir`. A folder that already holds a
+    finished map is refused unless `overwrite` (rebuild) or `resume` (no-op
+    completion of a finished build, continuation of an interrupted one)."""
     from gsmap.train.lock import map_lock
 
     torch.set_num_threads(int(os.environ.get("GSMAP_TORCH_THREADS", "1")))
     map_dir = Path(map_dir)
+    if (map_dir / "map.json").exists() and not (resume or overwrite):
+        raise InputError("folder already holds a map", map_dir, "pass --overwrite to rebuild it or --resume to continue")
     with map_lock(map_dir):
-        return _build(drive_path, map_dir, config, resume, preset)
+        _build(drive_path, map_dir, config, resume, preset)
+    return map_dir
 
 
 def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: str | None) -> Path:
@@ -248,7 +253,7 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
             loss, terms = total_loss(out.rgb, L.rgb, lambda_ssim=cfg.lambda_ssim, depth=out.depth, lidar=L.lidar,
                                      lambda_depth=cfg.lambda_depth, alpha=out.alpha, sky=L.sky,
                                      lambda_opacity=cfg.lambda_opacity, reg=reg)
-            lv = float(loss)
+            lv = float(loss.detach())
             if not math.isfinite(lv) or (ema is not None and step - start > 20 and lv > cfg.explode_factor * ema):
                 where = (f"the last good checkpoint (step {last_ckpt}) is kept in {map_dir / ck.CKPT_DIR}"
                          if last_ckpt is not None else "no checkpoint had been written yet")
