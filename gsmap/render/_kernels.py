@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import math
 
+import llvmlite.ir as llir
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core.extending import intrinsic
 
 F32 = np.float32
 ALPHA_THR = np.float32(1.0 / 255.0)
@@ -40,6 +42,39 @@ PK = 16  # floats per packed Gaussian
 NG = 12  # per-Gaussian gradient slots: mx my A B C o r g b z |mx| |my|
 
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
+
+LOG2E_NEG = np.float32(-1.4426950408889634)
+LN2 = np.float32(0.6931471805599453)
+T_LO = np.float32(-126.0)
+F128 = np.float32(128.0)
+F128_5 = np.float32(128.5)
+F127 = np.float32(127.0)
+F2_23 = np.float32(8388608.0)
+_P = [np.float32(1.0 / math.factorial(k)) for k in range(8)]
+P2, P3, P4, P5, P6, P7 = _P[2], _P[3], _P[4], _P[5], _P[6], _P[7]
+
+
+@intrinsic
+def _bits_to_f32(typingctx, x):
+    """Reinterpret the bits of an int32 as a float32."""
+    if isinstance(x, types.Integer) and x.bitwidth == 32:
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], llir.FloatType())
+        return types.float32(x), codegen
+    return None
+
+
+@njit(inline="always")
+def exp_neg(p):
+    """exp(-p) in float32 for p >= 0 (relative error ~1e-7), branch-free so that loops
+    over pixels vectorise: 2^t with t = -p log2(e) split into round(t) (exponent bits)
+    and a degree-7 polynomial of the remainder.  Returns ~0 for p > 87."""
+    t = max(p * LOG2E_NEG, T_LO)
+    t = min(t, ZERO)
+    n = np.float32(np.int32(t + F128_5)) - F128  # round(t); the +128 makes truncation a floor
+    u = (t - n) * LN2
+    poly = ONE + u * (ONE + u * (P2 + u * (P3 + u * (P4 + u * (P5 + u * (P6 + u * P7))))))
+    return poly * _bits_to_f32(np.int32((n + F127) * F2_23))  # 2^n from its exponent bits
 
 
 # --------------------------------------------------------------------------- projection
@@ -326,88 +361,111 @@ def make_schedule(tile_cost, nworkers):
 
 
 @njit(parallel=True, **_OPTS)
-def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last):
+def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, tile_evals):
     """Front-to-back compositing of 4 channels (rgb + z) per 16x16 tile.
 
     out_feat [H,W,4], out_T [H,W] final transmittance, out_last [H,W] int32 index (into
     ids) of the last Gaussian composited at the pixel, -1 if none."""
     nw = wstart.shape[0] - 1
     for w in prange(nw):
-        T = np.empty(TS * TS, np.float32)
-        acc = np.empty((TS * TS, 4), np.float32)
-        last = np.empty(TS * TS, np.int32)
-        done = np.empty(TS * TS, np.uint8)
+        st = np.empty((7, TS, TS), np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_fwd(tlist[j], tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, T, acc, last, done)
+            t = tlist[j]
+            tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st)
 
 
 @njit(**_OPTS)
-def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, T, acc, last, done):
+def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st):
+    """One tile.  ``st`` [7,16,16] float32 scratch: planes T, last, acc r g b z, and the
+    pixel x coordinates (plane 6, row 0).  T < 0 marks a finished pixel (|T| is its
+    final transmittance); pixels outside the image start finished.  ``last`` holds the
+    index of the last composited Gaussian relative to the tile start (exact in float32).
+    Each Gaussian is applied to full 16-pixel rows (one branch-free SIMD pass per row)
+    of the rows its ellipse covers."""
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
     y0 = ty * TS
     x1 = min(x0 + TS, W)
     y1 = min(y0 + TS, H)
-    npix = (x1 - x0) * (y1 - y0)
-    T[:] = ONE
-    acc[:] = ZERO
-    last[:] = -1
-    done[:] = 0
-    ndone = 0
-    for k in range(tile_start[t], tile_start[t + 1]):
-        if ndone >= npix:
-            break
+    k0 = tile_start[t]
+    for l in range(TS):
+        st[6, 0, l] = np.float32(x0 + l)
+    for r in range(TS):
+        for l in range(TS):
+            inside = (y0 + r < y1) and (x0 + l < x1)
+            st[0, r, l] = ONE if inside else -ONE
+            st[1, r, l] = -ONE
+            st[2, r, l] = ZERO
+            st[3, r, l] = ZERO
+            st[4, r, l] = ZERO
+            st[5, r, l] = ZERO
+    pxs = st[6, 0]
+    nev = 0
+    for k in range(k0, tile_start[t + 1]):
+        if (k - k0) % 8 == 0 and k > k0:  # whole tile finished?
+            alive = False
+            for r in range(TS):
+                for l in range(TS):
+                    alive |= st[0, r, l] > ZERO
+            if not alive:
+                break
         g = ids[k]
-        pk = pack[g]
-        mx = pk[0]
-        my = pk[1]
-        A = pk[2]
-        B = pk[3]
-        C = pk[4]
-        o = pk[5]
-        cr = pk[9]
-        cg = pk[10]
-        cb = pk[11]
-        cz = pk[12]
-        r0, r1 = _rows(pk, y0, y1)
+        mx = pack[g, 0]
+        my = pack[g, 1]
+        A = pack[g, 2]
+        B = pack[g, 3]
+        C = pack[g, 4]
+        o = pack[g, 5]
+        cr = pack[g, 9]
+        cg = pack[g, 10]
+        cb = pack[g, 11]
+        cz = pack[g, 12]
+        kf = np.float32(k - k0)
+        r0, r1 = _rows(pack[g], y0, y1)
         for py in range(r0, r1 + 1):
             dy = my - np.float32(py)
-            c0, c1 = _span(pk, dy, x0, x1)
-            rowb = (py - y0) * TS - x0
-            for px in range(c0, c1 + 1):
-                p = rowb + px
-                if done[p]:
-                    continue
-                dx = mx - np.float32(px)
-                power = HALF * (A * dx * dx + C * dy * dy) + B * dx * dy
-                if power < ZERO:
-                    continue
-                a = min(ALPHA_MAX, o * math.exp(-power))
-                if a < ALPHA_THR:
-                    continue
-                Tp = T[p]
+            c0, c1 = _span(pack[g], dy, x0, x1)
+            if c1 < c0:
+                continue
+            nev += TS
+            cdd = C * dy * dy
+            r = py - y0
+            Tr = st[0, r]
+            Lr = st[1, r]
+            a0 = st[2, r]
+            a1 = st[3, r]
+            a2 = st[4, r]
+            a3 = st[5, r]
+            for l in range(TS):
+                dx = mx - pxs[l]
+                power = HALF * (A * dx * dx + cdd) + B * dx * dy
+                a = min(ALPHA_MAX, o * exp_neg(power))
+                Tp = Tr[l]
                 nT = Tp * (ONE - a)
-                if nT <= T_MIN:
-                    done[p] = 1
-                    ndone += 1
-                    continue
-                w = a * Tp
-                acc[p, 0] += w * cr
-                acc[p, 1] += w * cg
-                acc[p, 2] += w * cb
-                acc[p, 3] += w * cz
-                T[p] = nT
-                last[p] = k
+                valid = (power >= ZERO) & (a >= ALPHA_THR) & (Tp > ZERO)
+                cf = np.float32(valid & (nT > T_MIN))
+                sf = np.float32(valid & (nT <= T_MIN))
+                w = (a * Tp) * cf
+                a0[l] += w * cr
+                a1[l] += w * cg
+                a2[l] += w * cb
+                a3[l] += w * cz
+                # composited: nT; stopped here: -Tp (finished); otherwise unchanged (exact)
+                Tr[l] = Tp * (ONE - cf - sf - sf) + cf * nT
+                Lr[l] = Lr[l] + cf * (kf - Lr[l])
     for py in range(y0, y1):
         for px in range(x0, x1):
-            p = (py - y0) * TS + (px - x0)
-            out_feat[py, px, 0] = acc[p, 0]
-            out_feat[py, px, 1] = acc[p, 1]
-            out_feat[py, px, 2] = acc[p, 2]
-            out_feat[py, px, 3] = acc[p, 3]
-            out_T[py, px] = T[p]
-            out_last[py, px] = last[p]
+            r = py - y0
+            l = px - x0
+            out_feat[py, px, 0] = st[2, r, l]
+            out_feat[py, px, 1] = st[3, r, l]
+            out_feat[py, px, 2] = st[4, r, l]
+            out_feat[py, px, 3] = st[5, r, l]
+            out_T[py, px] = abs(st[0, r, l])
+            lf = st[1, r, l]
+            out_last[py, px] = np.int32(k0 + np.int64(lf)) if lf >= ZERO else -1
+    return nev
 
 
 @njit(parallel=True, **_OPTS)

@@ -28,7 +28,7 @@ from .types import EPS2D, TILE_SIZE, Camera, Gaussians, Render, infer_sh_degree
 class _Binning:
     """Per-call tile lists and schedule (numpy)."""
 
-    __slots__ = ("tile_start", "ids", "sched", "wstart", "ntx", "nty", "W", "H", "n_isect")
+    __slots__ = ("tile_start", "ids", "sched", "wstart", "ntx", "nty", "W", "H", "n_isect", "n_evals")
 
     def __init__(self, xy: np.ndarray, radii: np.ndarray, depth: np.ndarray, W: int, H: int):
         n = xy.shape[0]
@@ -48,6 +48,7 @@ class _Binning:
             self.tile_start = np.zeros(ntiles + 1, np.int64)
             self.ids = np.zeros(0, np.int32)
         self.n_isect = int(self.tile_start[-1])
+        self.n_evals = 0
         self.sched, self.wstart = K.make_schedule(np.diff(self.tile_start), nw)
 
 
@@ -56,7 +57,9 @@ def _composite_fwd(b: _Binning, pack: np.ndarray):
     feat = np.empty((H, W, 4), np.float32)
     T = np.empty((H, W), np.float32)
     last = np.empty((H, W), np.int32)
-    K.raster_fwd(b.sched, b.wstart, b.tile_start, b.ids, pack, W, H, b.ntx, feat, T, last)
+    evals = np.zeros(b.ntx * b.nty, np.int64)
+    K.raster_fwd(b.sched, b.wstart, b.tile_start, b.ids, pack, W, H, b.ntx, feat, T, last, evals)
+    b.n_evals = int(evals.sum())
     return feat, T, last
 
 
@@ -267,6 +270,7 @@ def rasterize_cpu(
             tile_width=binning.ntx,
             tile_height=binning.nty,
             n_isect=binning.n_isect,
+            n_evals=binning.n_evals,  # (Gaussian, pixel) pairs visited by the forward kernel
             backend="cpu",
         ),
     )

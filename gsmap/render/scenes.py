@@ -33,34 +33,44 @@ def _random_quats(n: int, g: torch.Generator) -> torch.Tensor:
 
 
 def driving_scene(n: int, seed: int = 0, sh_degree: int | None = None) -> Gaussians:
-    """A driving-scene-like cloud seen from the origin (camera looking +z, y down):
-    road surface, two facades, clutter and a few large far blobs, 5-80 m deep.
-    Most Gaussians are small (a few cm), some are large (up to metres)."""
+    """A driving-scene-like cloud seen from the origin (camera looking +z, y down), the
+    kind of map a LiDAR-initialised 3DGS of a street holds: road surface (50%), two
+    facades (33%), clutter such as poles, cars and vegetation (15%), and a few large
+    Gaussians (2%: blobs of 0.1-0.3 m near and 0.5-2 m far), 5-80 m deep, denser near.
+    Most Gaussians are small (median sigma 4 cm; surfaces flattened)."""
     g = torch.Generator().manual_seed(seed)
     u = lambda *s: torch.rand(*s, generator=g)  # noqa: E731
-    n_road, n_fac, n_clut = int(0.45 * n), int(0.30 * n), int(0.20 * n)
+    nrm = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
+    n_road, n_fac, n_clut = int(0.50 * n), int(0.33 * n), int(0.15 * n)
     n_big = n - n_road - n_fac - n_clut
     z = lambda k: 5.0 + 75.0 * u(k) ** 1.6  # noqa: E731  denser near the car
-    road = torch.stack([(u(n_road) - 0.5) * 20.0, 1.65 + 0.05 * torch.randn(n_road, generator=g), z(n_road)], -1)
+    road = torch.stack([(u(n_road) - 0.5) * 20.0, 1.65 + 0.03 * nrm(n_road), z(n_road)], -1)
     side = torch.where(u(n_fac) < 0.5, -1.0, 1.0)
     fac = torch.stack([side * (7.0 + 4.0 * u(n_fac)), 1.65 - 9.0 * u(n_fac), z(n_fac)], -1)
-    clut = torch.stack([(u(n_clut) - 0.5) * 22.0, 1.6 - 5.0 * u(n_clut), z(n_clut)], -1)
-    big = torch.stack([(u(n_big) - 0.5) * 60.0, -2.0 - 15.0 * u(n_big), 30.0 + 50.0 * u(n_big)], -1)
-    means = torch.cat([road, fac, clut, big])
+    clut = torch.stack([(u(n_clut) - 0.5) * 16.0, 1.65 - 4.0 * u(n_clut), 5.0 + 75.0 * u(n_clut)], -1)
+    nb1 = n_big // 2
+    big_near = torch.stack([(u(nb1) - 0.5) * 20.0, 1.65 - 6.0 * u(nb1), z(nb1)], -1)
+    nb2 = n_big - nb1
+    big_far = torch.stack([(u(nb2) - 0.5) * 80.0, 1.0 - 15.0 * u(nb2), 40.0 + 40.0 * u(nb2)], -1)
+    means = torch.cat([road, fac, clut, big_near, big_far])
 
-    base = torch.exp(math.log(0.04) + 0.6 * torch.randn(n - n_big, generator=g))
-    big_s = 0.3 + 2.0 * u(n_big)
-    s = torch.cat([base, big_s])[:, None] * torch.exp(0.4 * torch.randn(n, 3, generator=g))
-    s[: n_road, 1] *= 0.2  # flat road splats
+    base = torch.exp(math.log(0.04) + 0.5 * nrm(n - n_big))
+    big_s = torch.cat([0.1 + 0.2 * u(nb1), 0.5 + 1.5 * u(nb2)])
+    s = torch.cat([base, big_s])[:, None] * torch.exp(0.3 * nrm(n, 3))
+    s[:n_road, 1] *= 0.15  # flat road splats
+    s[n_road:n_road + n_fac, 0] *= 0.15  # flat facade splats
     scales = s.clamp(1e-3, 5.0)
-    quats = _random_quats(n, g)
+    quats = torch.zeros(n, 4)
+    quats[:, 0] = 1.0
+    quats = quats + 0.15 * nrm(n, 4)  # mostly aligned with the surfaces
+    quats[n_road + n_fac:] = nrm(n - n_road - n_fac, 4)  # clutter and blobs: any orientation
     hi = u(n) < 0.6
     opac = torch.where(hi, 0.6 + 0.39 * u(n), 0.05 + 0.55 * u(n))
     if sh_degree is None:
         colors = u(n, 3)
     else:
         K = (sh_degree + 1) ** 2
-        colors = 0.2 * torch.randn(n, K, 3, generator=g)
+        colors = 0.2 * nrm(n, K, 3)
         colors[:, 0] = (u(n, 3) - 0.5) / 0.28209479177387814
     perm = torch.randperm(n, generator=g)
     return Gaussians(means[perm], quats[perm], scales[perm], opac[perm], colors[perm])

@@ -1,5 +1,6 @@
+"""Helpers shared by the renderer tests."""
+
 import numpy as np
-import pytest
 import torch
 
 from gsmap.render import Camera, Gaussians
@@ -47,7 +48,3 @@ def assert_grad_close(a: torch.Tensor, b: torch.Tensor, name: str, rel: float = 
     nrel = ((a - b).norm() / b.norm()).item()
     assert err <= rel * scale and nrel <= rel, f"{name}: max err {err:.3e} (scale {scale:.3e}), normwise rel {nrel:.3e}"
 
-
-@pytest.fixture(autouse=True)
-def _seed():
-    torch.manual_seed(0)

@@ -14,7 +14,7 @@ from gsmap.render import Camera, Gaussians, rasterize, render_rgbd
 from gsmap.render.reference import composite_reference
 from gsmap.render.scenes import edge_case_scene
 
-from conftest import assert_grad_close, clone_inputs, leaves, loss_weights, scalar_loss
+from render_helpers import assert_grad_close, clone_inputs, leaves, loss_weights, scalar_loss
 
 VAL_ATOL = 1e-5
 

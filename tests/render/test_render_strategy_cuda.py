@@ -6,7 +6,7 @@ import torch
 from gsmap.render import Gaussians, rasterize, render_rgbd
 from gsmap.render.scenes import edge_case_scene
 
-from conftest import assert_grad_close, clone_inputs, leaves, loss_weights, scalar_loss
+from render_helpers import assert_grad_close, clone_inputs, leaves, loss_weights, scalar_loss
 
 
 def _params(g: Gaussians):
