@@ -126,7 +126,7 @@ def get_pipeline(name: str, *, weights: Path | None = None, device: str = "cpu",
     """Build (extractor, matcher) for a pipeline name such as "xfeat+lighterglue".
 
     weights: folder with user-supplied weights (superpoint+superglue only).
-    max_keypoints: per image (defaults per family: 4096 SIFT/ORB/XFeat, 2048 ALIKED/DISK/SuperPoint).
+    max_keypoints: per image (defaults per family: 4096 SIFT/ORB, 2048 XFeat/ALIKED/DISK/SuperPoint).
     kw: family options, e.g. max_side (long image side the network sees), ratio
     (SIFT), filter_threshold (LightGlue), min_cossim (MNN), variant (SuperGlue).
     """

@@ -80,7 +80,7 @@ class XFeatExtractor:
         self.name = "xfeat"
         self.device = check_device(device)
         self.max_side = max_side
-        self.max_keypoints = max_keypoints or 4096
+        self.max_keypoints = max_keypoints or 2048   # package default 4096; 2048 keeps LighterGlue near 1 s on 2 cores
         sd = load_state_dict(_weights("xfeat.pt"), "XFeat", _HINT)
         # weights=None: XFeat would torch.load and print to stdout otherwise; we load them ourselves.
         self.model = XFeat(weights=None, top_k=self.max_keypoints, detection_threshold=detection_threshold)
