@@ -148,7 +148,16 @@ def _bake_locked(map_data, out: Path, cfg: AnchorConfig, poses: list[AnchorPose]
     final_names: dict[str, set[str]] = {}
     for ex in pipelines:
         h5 = out / "features" / f"{ex}.h5"
-        final_names[ex] = set(list_features(h5)) if h5.is_file() and ex not in redo_feats else set()
+        final_names[ex] = set()
+        if h5.is_file() and ex not in redo_feats:
+            recorded = ((old_manifest.get("features") or {}).get(ex) or {}).get("sha256")
+            if recorded is None or recorded == sha256_file(h5):  # a corrupted file is re-extracted
+                try:
+                    final_names[ex] = set(list_features(h5))
+                except InputError:
+                    pass
+            else:
+                log.warning("%s does not match anchors.json: re-extracting its features", h5)
 
     # Record what the files on disk are about to be made with before touching them.
     atomic_write_json(out / STATE, {"render": render_key, "features": {**{k: v for k, v in old_feat_state.items()

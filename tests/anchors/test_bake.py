@@ -246,3 +246,17 @@ def test_map_without_trajectory_refused(tmp_path):
     (m / "map.json").write_text(json.dumps(d))
     with pytest.raises(InputError, match="trajectory"):
         bake_anchors(m, CFG)
+
+
+def test_corrupted_features_file_is_rebuilt_by_a_rerun(baked, tmp_path, monkeypatch):
+    m = _copy(baked, tmp_path)
+    h5 = m / "anchors" / "features" / "sift.h5"
+    h5.write_bytes(h5.read_bytes()[: h5.stat().st_size // 2])
+    monkeypatch.setattr("gsmap.anchors.render.render_static_rgbd",
+                        lambda *a, **k: pytest.fail("features are re-extracted from the stored renders"))
+    bake_anchors(m, CFG)
+    lib = AnchorLibrary.load(m)
+    lib.verify_all()
+    ref = AnchorLibrary.load(baked)
+    n = lib.anchors[4].name
+    assert np.array_equal(lib.features("sift", n).keypoints, ref.features("sift", n).keypoints)
