@@ -24,6 +24,7 @@ class TriangulateConfig(Config):
     min_tri_angle_deg: float = 1.5     # largest angle between a point's viewing rays (COLMAP's default)
     min_depth_m: float = 0.5           # in front of every observing camera by at least this
     max_depth_m: float = 300.0         # beyond this the geometry is noise at KITTI baselines
+    max_rel_std: float = 0.25          # position 1-sigma (1 px noise) over distance to the nearest camera
     min_track_length: int = 2
     refine_iters: int = 5              # Gauss-Newton steps on each point's reprojection error
     binary: bool = True                # COLMAP binary model (False: text)

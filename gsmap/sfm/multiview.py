@@ -83,6 +83,44 @@ def reprojection_errors(X, obs_point, obs_image, obs_uv, K, T_cam_world) -> tupl
     return err, z
 
 
+def _normal_equations(X, obs_point, obs_image, obs_uv, K, T_cam_world):
+    """Per point: H = sum J^T J [N,3,3], g = sum J^T r [N,3] of the reprojection residuals."""
+    n = len(X)
+    fx, fy = K[0, 0], K[1, 1]
+    T = T_cam_world[obs_image]
+    R = T[:, :3, :3]
+    Xc = np.einsum("mij,mj->mi", R, X[obs_point]) + T[:, :3, 3]
+    x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
+    good = z > 1e-6
+    zs = np.where(good, z, 1.0)
+    uv = np.stack([fx * x / zs + K[0, 2], fy * y / zs + K[1, 2]], axis=1)
+    r = np.where(good[:, None], uv - obs_uv, 0.0)                       # [M,2]
+    Jp = np.zeros((len(z), 2, 3))
+    Jp[:, 0, 0] = fx / zs
+    Jp[:, 0, 2] = -fx * x / zs ** 2
+    Jp[:, 1, 1] = fy / zs
+    Jp[:, 1, 2] = -fy * y / zs ** 2
+    J = np.einsum("mab,mbc->mac", Jp, R) * good[:, None, None]          # [M,2,3]
+    H = np.zeros((n, 3, 3))
+    g = np.zeros((n, 3))
+    np.add.at(H, obs_point, np.einsum("mab,mac->mbc", J, J))
+    np.add.at(g, obs_point, np.einsum("mab,ma->mb", J, r))
+    return H, g
+
+
+def position_std(X, obs_point, obs_image, obs_uv, K, T_cam_world, sigma_px: float = 1.0) -> np.ndarray:
+    """Largest 1-sigma axis (m) [N] of each point's position error for `sigma_px` pixel
+    noise (Gauss-Newton covariance sigma^2 H^-1, poses fixed); inf when unconstrained."""
+    H, _ = _normal_equations(X, obs_point, obs_image, obs_uv, K, T_cam_world)
+    out = np.full(len(X), np.inf)
+    ok = np.isfinite(X).all(1) & np.isfinite(H).all((1, 2))
+    ev = np.zeros((len(X), 3))
+    ev[ok] = np.linalg.eigvalsh(H[ok])
+    ok &= ev[:, 0] > 1e-12
+    out[ok] = sigma_px / np.sqrt(ev[ok, 0])
+    return out
+
+
 def refine_points(X: np.ndarray, obs_point: np.ndarray, obs_image: np.ndarray, obs_uv: np.ndarray,
                   K: np.ndarray, T_cam_world: np.ndarray, iters: int = 5, damping: float = 1e-6) -> np.ndarray:
     """Gauss-Newton (lightly damped) on the reprojection error of each point, poses fixed.
@@ -93,8 +131,6 @@ def refine_points(X: np.ndarray, obs_point: np.ndarray, obs_image: np.ndarray, o
     """
     X = X.copy()
     n = len(X)
-    fx, fy = K[0, 0], K[1, 1]
-    R = T_cam_world[obs_image, :3, :3]                                   # [M,3,3]
 
     def cost(Xc):
         uv, z = project(Xc, obs_point, obs_image, K, T_cam_world)
@@ -106,23 +142,7 @@ def refine_points(X: np.ndarray, obs_point: np.ndarray, obs_image: np.ndarray, o
 
     c0 = cost(X)
     for _ in range(iters):
-        T = T_cam_world[obs_image]
-        Xc = np.einsum("mij,mj->mi", R, X[obs_point]) + T[:, :3, 3]
-        x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
-        good = z > 1e-6
-        zs = np.where(good, z, 1.0)
-        uv = np.stack([fx * x / zs + K[0, 2], fy * y / zs + K[1, 2]], axis=1)
-        r = np.where(good[:, None], uv - obs_uv, 0.0)                       # [M,2]
-        Jp = np.zeros((len(z), 2, 3))
-        Jp[:, 0, 0] = fx / zs
-        Jp[:, 0, 2] = -fx * x / zs ** 2
-        Jp[:, 1, 1] = fy / zs
-        Jp[:, 1, 2] = -fy * y / zs ** 2
-        J = np.einsum("mab,mbc->mac", Jp, R) * good[:, None, None]          # [M,2,3]
-        H = np.zeros((n, 3, 3))
-        g = np.zeros((n, 3))
-        np.add.at(H, obs_point, np.einsum("mab,mac->mbc", J, J))
-        np.add.at(g, obs_point, np.einsum("mab,ma->mb", J, r))
+        H, g = _normal_equations(X, obs_point, obs_image, obs_uv, K, T_cam_world)
         H += damping * np.eye(3) * np.maximum(np.trace(H, axis1=1, axis2=2), 1e-12)[:, None, None] / 3
         ok = np.isfinite(X).all(1) & (np.linalg.det(H) > 1e-30)
         step = np.zeros_like(X)

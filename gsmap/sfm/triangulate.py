@@ -14,8 +14,10 @@ triangulation with fixed poses), in gsmap conventions:
    reprojection error, then, a few rounds: drop the worst observation of each
    point that reprojects worse than `max_reproj_px`, re-triangulate;
 6. filtering: every observation within `max_reproj_px` and in front of its
-   camera within [min_depth_m, max_depth_m], at least `min_track_length` views,
-   largest ray angle at least `min_tri_angle_deg`;
+   camera within [min_depth_m, max_depth_m], at least `min_track_length` views
+   and at least half of the track's matched views, largest ray angle at least
+   `min_tri_angle_deg`, position 1-sigma (1 px noise) at most `max_rel_std` of
+   the distance to the nearest observing camera;
 7. written as a pycolmap reconstruction (poses exactly the drive's), a coloured
    PLY, the features (hloc layout), pairs.txt, config.json and stats.json.
 """
@@ -31,8 +33,8 @@ from gsmap.errors import InputError
 from gsmap.geometry import invert_T, is_rigid
 from gsmap.io.atomic import atomic_write_json
 from gsmap.sfm.config import TriangulateConfig
-from gsmap.sfm.multiview import (fundamental_from_poses, max_ray_angle, project, refine_points, reprojection_errors,
-                                 sampson_distance, triangulate_dlt)
+from gsmap.sfm.multiview import (fundamental_from_poses, max_ray_angle, position_std, project, refine_points,
+                                 reprojection_errors, sampson_distance, triangulate_dlt)
 
 FILTER_ROUNDS = 4
 
@@ -95,6 +97,7 @@ def filter_tracks(X, obs_point, obs_image, obs_uv, K, T_cam_world, cfg: Triangul
     """
     keep = np.ones(len(obs_point), bool)
     n = len(X)
+    length0 = np.bincount(obs_point, minlength=n)
     stats = {"tracks_in": int(n), "observations_in": int(len(obs_point))}
     for _ in range(FILTER_ROUNDS):
         X = refine_points(X, obs_point[keep], obs_image[keep], obs_uv[keep], K, T_cam_world, iters=cfg.refine_iters)
@@ -124,13 +127,27 @@ def filter_tracks(X, obs_point, obs_image, obs_uv, K, T_cam_world, cfg: Triangul
     keep &= (err <= cfg.max_reproj_px) & (z >= cfg.min_depth_m) & (z <= cfg.max_depth_m)
     # ... and on the points
     cnt = np.bincount(obs_point[keep], minlength=n)
-    ok_pt = (cnt >= max(2, cfg.min_track_length)) & np.isfinite(X).all(1)
+    # a point must keep the majority of its observations: dropping the worst one
+    # round by round could otherwise leave two chance-consistent ones of a wrong track
+    need = np.maximum(max(2, cfg.min_track_length), (length0 + 1) // 2)
+    ok_pt = (cnt >= need) & np.isfinite(X).all(1)
     keep &= ok_pt[obs_point]
     n_geom = int(ok_pt.sum())
-    ang = max_ray_angle(np.nan_to_num(X), obs_point[keep], obs_image[keep], T_cam_world)
+    Xs = np.nan_to_num(X)
+    ang = max_ray_angle(Xs, obs_point[keep], obs_image[keep], T_cam_world)
     ok_pt &= ang >= np.radians(cfg.min_tri_angle_deg)
+    n_angle = int(ok_pt.sum())
     keep &= ok_pt[obs_point]
-    stats.update({"dropped_reprojection_or_depth": n - n_geom, "dropped_small_angle": n_geom - int(ok_pt.sum())})
+    # depth along a forward-moving camera's axis is poorly constrained even at a fair
+    # ray angle: bound the position uncertainty relative to the distance
+    std = position_std(Xs, obs_point[keep], obs_image[keep], obs_uv[keep], K, T_cam_world)
+    C = np.linalg.inv(T_cam_world)[:, :3, 3]
+    dist = np.full(n, np.inf)
+    np.minimum.at(dist, obs_point[keep], np.linalg.norm(Xs[obs_point[keep]] - C[obs_image[keep]], axis=1))
+    ok_pt &= std <= cfg.max_rel_std * dist
+    keep &= ok_pt[obs_point]
+    stats.update({"dropped_reprojection_or_depth": n - n_geom, "dropped_small_angle": n_geom - n_angle,
+                  "dropped_uncertain": n_angle - int(ok_pt.sum())})
     new_index = np.cumsum(ok_pt) - 1
     return X[ok_pt], new_index[obs_point[keep]], obs_image[keep], keep, stats
 
