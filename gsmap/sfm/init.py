@@ -24,7 +24,7 @@ def triangulated_points(drive, frame_ids, settings, boxes=None, images=None, sky
     """InitPoints (xyz [N,3] world, rgb [N,3] in [0,1], source "triangulated") from the
     training frames `frame_ids` of `drive`; points inside the boxes of dynamic
     instances removed, at most settings.max_points (seeded random subset)."""
-    from gsmap.scene.init_points import InitPoints, in_boxes
+    from gsmap.scene.init_points import InitPoints
     from gsmap.sfm.model import load_points
     from gsmap.sfm.triangulate import triangulate_drive
 
@@ -35,6 +35,15 @@ def triangulated_points(drive, frame_ids, settings, boxes=None, images=None, sky
     if len(xyz) == 0:
         raise InputError("triangulation of the training frames gave no points", drive.root,
                          "check the poses, or use more frames / --init-points")
+    xyz, rgb = select_points(xyz, rgb, settings, boxes)
+    return InitPoints(xyz, rgb.astype(np.float64) / 255.0, "triangulated")
+
+
+def select_points(xyz: np.ndarray, rgb: np.ndarray, settings, boxes=None) -> tuple[np.ndarray, np.ndarray]:
+    """Drop points [N,3] inside dynamic boxes ({frame: [(T_obj_world, half size)]}),
+    then keep at most settings.max_points (seeded random subset)."""
+    from gsmap.scene.init_points import in_boxes
+
     if boxes:
         all_boxes = [b for bs in boxes.values() for b in bs]
         if all_boxes:
@@ -45,7 +54,7 @@ def triangulated_points(drive, frame_ids, settings, boxes=None, images=None, sky
         rng = np.random.default_rng(getattr(settings, "seed", 0))
         idx = np.sort(rng.choice(len(xyz), max_points, replace=False))
         xyz, rgb = xyz[idx], rgb[idx]
-    return InitPoints(xyz, rgb.astype(np.float64) / 255.0, "triangulated")
+    return xyz, rgb
 
 
 def register() -> None:

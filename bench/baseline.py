@@ -1,0 +1,243 @@
+"""The hloc-style `sfm` baseline against gsmap (issue 9): one table, same queries, same features.
+
+Query sets:
+  odometry_s1    ../shared/data/kitti_odometry/sequences/s1 (grayscale, no LiDAR, GPS/INS poses):
+                 triangulate every second frame, localize the others
+  kitti_traffic  ../shared/data/kitti_raw/.../2011_09_26_drive_traffic_sync: map from the even
+                 frames, localize the odd ones (errors against its LiDAR-odometry poses)
+  town, boulevard, highway
+                 `gsmap synth` drives (scale 0.5, --frames), all frames mapped, their queries/ localized
+
+Methods: `sfm` (gsmap.sfm.SfmSession on the triangulated model); `gsmap` and `single-shot`
+(LocateSession on a LiDAR-free map built with init="triangulated" from the same points, anchors
+baked) when `--gsmap` is given and gsmap.train.build_map can build it; otherwise those rows say
+why they are missing. Prints one JSON object, saves bench/results/baseline.json.
+
+    python bench/baseline.py [--work DIR] [--sets odometry_s1,kitti_traffic,town,...] [--gsmap]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = (ROOT / ".." / "shared" / "data").resolve()
+ODOMETRY = DATA / "kitti_odometry" / "sequences" / "s1"
+TRAFFIC = DATA / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_traffic_sync"
+SYNTH = ("town", "boulevard", "highway")
+KEYS = ("queries", "localized", "failed_frac", "median_t_cm", "mean_t_cm", "rmse_t_cm", "median_r_deg",
+        "mean_r_deg", "recall_1cm_1deg", "recall_5cm_0p5deg", "recall_10cm_1deg", "false_positive_frac",
+        "median_s_per_query", "stage_ms", "load_ms")
+
+
+def machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cpu": cpu, "cores": cores, "python": sys.version.split()[0], "platform": platform.platform()}
+
+
+def localize_all(session, queries: list[tuple[str, np.ndarray, np.ndarray]], K: np.ndarray | None) -> dict:
+    """queries: (name, image [H,W,3], T_world_cam_gt) -> summary (gsmap.reloc.evaluate statistics)."""
+    from gsmap.geometry import pose_error
+    from gsmap.reloc.evaluate import summarize_errors
+
+    rows = []
+    for name, image, T_gt in queries:
+        t0 = time.perf_counter()
+        res = session.locate(image, K=K, query_name=name)
+        row = {"query": name, "status": res["status"], "reason": res.get("reason"),
+               "iterations": res.get("num_iterations", 0), "time_s": time.perf_counter() - t0,
+               "timings_ms": res["timings_ms"]}
+        if res["status"] == "localized":
+            te, re = pose_error(np.array(res["T_world_cam"]), T_gt)
+            row["t_err_m"], row["r_err_deg"] = te, math.degrees(re)
+        rows.append(row)
+    s = summarize_errors(rows)
+    s["load_ms"] = session.load_ms
+    s["failures"] = sorted({r["reason"] for r in rows if r["status"] != "localized"})[:5]
+    return {k: s[k] for k in (*KEYS, "failures") if k in s}
+
+
+def point_depth_check(points_dir: Path, gt_depth_dir: Path | None) -> dict | None:
+    """Median / p90 relative depth error of the points against ground-truth depth (synthetic drives)."""
+    if gt_depth_dir is None or not gt_depth_dir.is_dir():
+        return None
+    from gsmap.io.exr import read_depth_exr
+    from gsmap.sfm import load_point_map
+
+    pm = load_point_map(points_dir)
+    rel = []
+    for c, name in enumerate(pm.names):
+        p = gt_depth_dir / (Path(name).stem + ".exr")
+        if not p.is_file():
+            continue
+        D = read_depth_exr(p)
+        idx = pm.point_of_keypoint[c][pm.point_of_keypoint[c] >= 0]
+        T = np.linalg.inv(pm.T_world_cam[c])
+        pc = pm.xyz[idx] @ T[:3, :3].T + T[:3, 3]
+        uv = pc[:, :2] / pc[:, 2:] * [pm.K[0, 0], pm.K[1, 1]] + pm.K[:2, 2]
+        ij = np.rint(uv).astype(int)
+        best = np.full(len(pc), np.inf)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                d = D[np.clip(ij[:, 1] + dy, 0, D.shape[0] - 1), np.clip(ij[:, 0] + dx, 0, D.shape[1] - 1)]
+                best = np.minimum(best, np.where(np.isfinite(d), np.abs(pc[:, 2] - d) / d, np.inf))
+        rel.append(best)
+    if not rel:
+        return None
+    rel = np.concatenate(rel)
+    return {"observations": int(len(rel)), "median_rel_depth_err": float(np.median(rel)),
+            "p90_rel_depth_err": float(np.percentile(rel, 90)), "frac_within_10pct": float(np.mean(rel < 0.1))}
+
+
+def gsmap_rows(drive, points_dir: Path, work: Path, queries, K, enabled: bool) -> dict:
+    """gsmap and single-shot against a LiDAR-free map built from the triangulated points."""
+    if not enabled:
+        return {m: {"status": "not run", "why": "pass --gsmap (a CPU build takes long on 2 shared cores)"}
+                for m in ("gsmap", "single-shot")}
+    try:
+        from gsmap.anchors.bake import bake_anchors
+        from gsmap.config import resolve
+        from gsmap.reloc.config import LocateConfig
+        from gsmap.reloc.locate import LocateSession
+        from gsmap.train import PRESETS, build_map
+
+        cfg = resolve(PRESETS, "fast", init="triangulated", init_points=str(points_dir / "points.ply"))
+        map_dir = work / "map"
+        t0 = time.perf_counter()
+        if not (map_dir / "map.json").is_file():
+            build_map(drive, map_dir, cfg, preset="fast")
+        bake_anchors(map_dir)
+        build_s = time.perf_counter() - t0
+        out = {}
+        for method, lc in (("gsmap", LocateConfig()), ("single-shot", LocateConfig(max_iters=0))):
+            out[method] = localize_all(LocateSession(map_dir, lc), queries, K)
+            out[method]["build_and_bake_s"] = build_s
+        return out
+    except Exception as e:  # recorded, not hidden: the table says why the row is missing
+        why = f"not available: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"
+        traceback.print_exc(file=sys.stderr)
+        return {m: {"status": "not available", "why": why} for m in ("gsmap", "single-shot")}
+
+
+def run_set(name: str, drive, map_idx: list[int], queries, K, work: Path, args, gt_depth_dir=None) -> dict:
+    from gsmap.reloc.config import LocateConfig
+    from gsmap.sfm import SfmSession, TriangulateConfig, triangulate_drive
+
+    work.mkdir(parents=True, exist_ok=True)
+    points = work / "points"
+    mapping = drive.subset(map_idx)
+    t0 = time.perf_counter()
+    tcfg = TriangulateConfig(features=args.features)
+    triangulate_drive(mapping, points, tcfg, overwrite=True)
+    tri_s = time.perf_counter() - t0
+    stats = json.loads((points / "stats.json").read_text())
+    out = {"mapping_frames": len(map_idx), "queries": len(queries), "triangulate_s": tri_s,
+           "triangulation": {k: stats[k] for k in ("pairs", "points", "observations", "mean_track_length",
+                                                   "mean_reproj_px", "median_depth_m")},
+           "methods": {}}
+    dc = point_depth_check(points, gt_depth_dir)
+    if dc:
+        out["triangulation"]["vs_gt_depth"] = dc
+    lc = LocateConfig(features=args.features)
+    out["methods"]["sfm"] = localize_all(SfmSession(points, lc), queries, K)
+    out["methods"].update(gsmap_rows(mapping, points, work, queries, K, args.gsmap))
+    print(f"[{name}] sfm: {json.dumps({k: out['methods']['sfm'].get(k) for k in ('median_t_cm', 'median_r_deg', 'recall_10cm_1deg', 'failed_frac')})}",
+          file=sys.stderr)
+    return out
+
+
+def held_out_queries(drive, idx: list[int]):
+    return [(drive.frames[i].image_path.name, drive.load_image(i), np.asarray(drive.frames[i].T_world_cam)) for i in idx]
+
+
+def folder_queries(qdir: Path):
+    from gsmap.io.images import read_rgb
+    from gsmap.reloc.evaluate import list_queries
+
+    images, poses = list_queries(qdir)
+    return [(p.name, read_rgb(p), T) for p, T in zip(images, poses)]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--work", type=Path, default=Path("/tmp/gsmap_bench_baseline"))
+    ap.add_argument("--sets", default="odometry_s1,kitti_traffic,town,boulevard,highway")
+    ap.add_argument("--features", default="sift+nn")
+    ap.add_argument("--synth-frames", type=int, default=40)
+    ap.add_argument("--synth-scale", type=float, default=0.5)
+    ap.add_argument("--gsmap", action="store_true", help="also build LiDAR-free gsmap maps (slow on CPU)")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "baseline.json")
+    args = ap.parse_args()
+    os.environ.setdefault("GSMAP_NO_PROGRESS", "1")
+    from gsmap.kitti import read_drive
+
+    sets = [s.strip() for s in args.sets.split(",") if s.strip()]
+    result: dict = {"features": args.features, "sets": {}}
+    t_all = time.perf_counter()
+    for name in sets:
+        work = args.work / name
+        try:
+            if name == "odometry_s1":
+                if not ODOMETRY.is_dir():
+                    result["sets"][name] = {"status": "skipped", "why": f"{ODOMETRY} not found"}
+                    continue
+                d = read_drive(ODOMETRY)
+                idx = list(range(len(d.frames)))
+                result["sets"][name] = run_set(name, d, idx[::2], held_out_queries(d, idx[1::2]), d.K, work, args)
+                result["sets"][name]["ground_truth"] = "KITTI odometry GPS/INS poses (poses/s1.txt)"
+            elif name == "kitti_traffic":
+                if not TRAFFIC.is_dir():
+                    result["sets"][name] = {"status": "skipped", "why": f"{TRAFFIC} not found"}
+                    continue
+                d = read_drive(TRAFFIC)
+                idx = list(range(len(d.frames)))
+                result["sets"][name] = run_set(name, d, idx[::2], held_out_queries(d, idx[1::2]), d.K, work, args)
+                result["sets"][name]["ground_truth"] = "LiDAR-odometry poses (poses_lidar_odometry.txt)"
+            elif name in SYNTH:
+                from gsmap.config import resolve
+                from gsmap.synth import PRESETS, synthesize
+
+                day = args.work / f"synth_{name}"
+                drive_dir = next(day.glob("*_drive_*_sync"), None) if day.is_dir() else None
+                if drive_dir is None:
+                    cfg = resolve(PRESETS, name, frames=args.synth_frames, scale=args.synth_scale)
+                    drive_dir = synthesize(day, cfg, progress=False)
+                d = read_drive(drive_dir)
+                q = folder_queries(drive_dir / "queries")
+                result["sets"][name] = run_set(name, d, list(range(len(d.frames))), q, None, work, args,
+                                               gt_depth_dir=drive_dir / "gt" / "depth")
+                result["sets"][name]["ground_truth"] = "synthetic (exact)"
+            else:
+                result["sets"][name] = {"status": "skipped", "why": "unknown set"}
+        except Exception as e:
+            traceback.print_exc(file=sys.stderr)
+            result["sets"][name] = {"status": "error", "why": f"{type(e).__name__}: {e}"[:300]}
+    result["total_s"] = time.perf_counter() - t_all
+    result["machine"] = machine()
+    text = json.dumps(result, indent=2, allow_nan=False, default=float)
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    from gsmap.io.atomic import atomic_write_text
+
+    atomic_write_text(args.out, text + "\n")
+
+
+if __name__ == "__main__":
+    main()
