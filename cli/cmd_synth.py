@@ -18,10 +18,11 @@ from gsmap_cli.common import verbosity
 @click.option("--queries", type=int, default=None, help="Query images (default: frames // 3).")
 @click.option("--supersample", type=int, default=None, help="Rays per pixel side for anti-aliasing (default 2).")
 @click.option("--no-shadows", is_flag=True, help="Skip sun shadows (faster).")
+@click.option("--full-aa", is_flag=True, help="Supersample every pixel, not only edges (slower, same picture to ~40 dB).")
 @click.option("--threads", type=int, default=None, help="Frames rendered at once (default 2).")
 @click.option("--overwrite", is_flag=True, help="Replace the contents of a non-empty OUT.")
 @verbosity
-def synth(out, preset, frames, scale, seed, queries, supersample, no_shadows, threads, overwrite):
+def synth(out, preset, frames, scale, seed, queries, supersample, no_shadows, full_aa, threads, overwrite):
     """Write a synthetic KITTI raw day folder OUT (calib_*.txt and
     OUT/2011_09_26_drive_0001_sync/ with images, Velodyne scans, oxts,
     tracklets, sky and dynamic masks, gt/ and queries/)."""
@@ -29,7 +30,8 @@ def synth(out, preset, frames, scale, seed, queries, supersample, no_shadows, th
     from gsmap.synth import PRESETS, synthesize
 
     cfg = resolve(PRESETS, preset, frames=frames, scale=scale, seed=seed, queries=queries,
-                  supersample=supersample, threads=threads, shadows=False if no_shadows else None)
+                  supersample=supersample, threads=threads, shadows=False if no_shadows else None,
+                  adaptive_aa=False if full_aa else None)
     drive = synthesize(out, cfg, overwrite=overwrite)
     click.echo(str(drive))
 

@@ -46,6 +46,7 @@ class SynthConfig(Config):
     pedestrians: int = 8
     # sensors
     supersample: int = 2               # rays per pixel side (anti-aliasing)
+    adaptive_aa: bool = True           # supersample only pixels on edges (same picture to ~40 dB, 1.7x faster)
     lidar_beams: int = 64
     lidar_azimuth_steps: int = 2000    # at scale 1; scaled with `scale`
     lidar_max_range: float = 120.0

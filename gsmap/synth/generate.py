@@ -112,7 +112,7 @@ def synthesize(out_dir: str | Path, config: SynthConfig, overwrite: bool = False
     pbar = bar(total=cfg.frames + n_queries, desc=f"synth {cfg.preset}") if progress else None
     def render_frame(i: int):
         acts = ActorScene.of(actor_mesh(layout, active, float(times[i])))
-        cam = render_camera(caster, acts, T_G_cam[i], K, W, H, cfg.supersample, cfg.shadows)
+        cam = render_camera(caster, acts, T_G_cam[i], K, W, H, cfg.supersample, cfg.shadows, cfg.adaptive_aa)
         scan = render_lidar(caster, acts, T_G_velo[i], lidar_dirs, cfg.lidar_max_range)
         return cam, scan
 
@@ -178,7 +178,7 @@ def synthesize(out_dir: str | Path, config: SynthConfig, overwrite: bool = False
         else:
             q_actors, qc = active, caster
         acts = ActorScene.of(actor_mesh(layout, q_actors, q.time))
-        return render_camera(qc, acts, q.T_G_cam, K, W, H, cfg.supersample, cfg.shadows).rgb
+        return render_camera(qc, acts, q.T_G_cam, K, W, H, cfg.supersample, cfg.shadows, cfg.adaptive_aa).rgb
 
     for q, img in zip(specs, _ordered(workers, render_query, specs, 2 * cfg.threads)):
         if q.exposure_gain is not None:

@@ -5,6 +5,7 @@ mask, and LiDAR scans. The static world is one BVH built once; the actors
 """
 from __future__ import annotations
 
+import logging
 import threading
 from dataclasses import dataclass
 
@@ -18,6 +19,7 @@ from gsmap.synth.mesh import Mesh, MeshBuilder
 from gsmap.synth.textures import albedo, sky
 
 F32 = np.float32
+log = logging.getLogger("gsmap.synth")
 _NO_HIT = np.uint32(0xFFFFFFFF)
 
 
@@ -104,8 +106,15 @@ class Caster:
             occ |= self.shadow_casters.test_occlusions(r).numpy().astype(bool)
         return occ
 
+    def instances(self, h: Hits, idx: np.ndarray, actors: ActorScene) -> np.ndarray:
+        """[n] instance id of hits idx (-1 = static world)."""
+        inst = np.full(len(idx), -1, np.int32)
+        on_actor = np.nonzero(h.mesh_id[idx] == 1)[0]
+        inst[on_actor] = actors.mesh.inst[h.prim[idx[on_actor]]]
+        return inst
+
     def attributes(self, h: Hits, idx: np.ndarray, actors: ActorScene):
-        """For hits idx: material [n], parameter rows [n,16], tex [n,3], instance [n]."""
+        """For hits idx: material [n], parameter row index [n], tex [n,3], instance [n]."""
         mat = np.empty(len(idx), np.int32)
         inst = np.empty(len(idx), np.int32)
         prm_row = np.empty(len(idx), np.int32)
@@ -125,7 +134,7 @@ class Caster:
             mat[sel] = mesh.mat[p]
             inst[sel] = mesh.inst[p]
             prm_row[sel] = mesh.param[p]
-        return mat, self.params[prm_row], tex, inst
+        return mat, prm_row, tex, inst
 
 
 @dataclass
@@ -141,8 +150,8 @@ def _shade(caster: Caster, h: Hits, idx: np.ndarray, origin: np.ndarray, dirs: n
     lay = caster.layout
     d = dirs[idx]
     pos = origin[None, :] + d * h.t[idx, None]
-    mat, prm, tex, _ = caster.attributes(h, idx, actors)
-    alb = albedo(mat, prm, tex, pos, fp, lay)
+    mat, rows, tex, _ = caster.attributes(h, idx, actors)
+    alb = albedo(mat, rows, caster.params, tex, pos, fp, lay)
     n = h.normal[idx]
     flip = np.einsum("ij,ij->i", n, d) > 0
     n[flip] *= -1
@@ -165,7 +174,7 @@ _RAY_LOCK = threading.Lock()
 def _camera_rays(K: np.ndarray, width: int, height: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame ray directions (z = 1, so t is z-depth) of n^2 sub-pixel
     samples per pixel followed by one ray per pixel centre: [(n^2+1) H W, 3],
-    and the directions' norms of the sub-pixel rays."""
+    and their norms [(n^2+1) H W]."""
     key = (tuple(np.round(K.ravel(), 9)), width, height, n)
     with _RAY_LOCK:
         if key not in _RAY_CACHE:
@@ -180,43 +189,111 @@ def _make_camera_rays(K: np.ndarray, width: int, height: int, n: int) -> tuple[n
     pix = [np.stack([uu + du, vv + dv], -1) for dv in offs for du in offs] + [np.stack([uu, vv], -1)]
     pix = np.stack(pix, 0).reshape(-1, 2)
     d = np.concatenate([pix, np.ones((len(pix), 1))], 1) @ np.linalg.inv(K).T
-    return d.astype(F32), np.linalg.norm(d[: n * n * width * height], axis=1).astype(F32)
+    return d.astype(F32), np.linalg.norm(d, axis=1).astype(F32)
+
+
+def _colour(caster: Caster, actors: ActorScene, rays: np.ndarray, norm: np.ndarray, pix_angle: float,
+            shadows: bool) -> tuple[np.ndarray, Hits]:
+    """Cast rays [n,6] (camera directions with norms `norm` [n]) and shade them:
+    [n,3] colour (sky where nothing is hit) and the hits."""
+    h = caster.cast(rays, actors)
+    dirs = rays[:, 3:]
+    fin = np.isfinite(h.t)
+    hit = np.nonzero(fin)[0]
+    miss = np.nonzero(~fin)[0]
+    col = np.empty((len(rays), 3), F32)
+    if len(hit):
+        dist = h.t[hit] * norm[hit]
+        cos = np.abs(np.einsum("ij,ij->i", dirs[hit], h.normal[hit])) / norm[hit]
+        # the footprint of a pixel on the surface: texture detail finer than it is filtered out
+        fp = (FOOTPRINT * pix_angle) * dist / np.maximum(cos, 0.15)
+        col[hit] = _shade(caster, h, hit, rays[0, :3], dirs, fp.astype(F32), shadows, actors)
+    if len(miss):
+        col[miss] = sky(dirs[miss] / norm[miss, None], caster.layout.sun, caster.layout.tex_seed, pix_angle)
+    return col, h
+
+
+FOOTPRINT = 0.5      # pixel footprint used for texture band-limiting, in pixels
+EDGE_CONTRAST = 0.08  # colour step (max channel) between neighbours that calls for supersampling
+
+
+def _needs_supersampling(col: np.ndarray, h: Hits, mat_key: np.ndarray, dirs: np.ndarray, width: int,
+                         height: int) -> np.ndarray:
+    """[H*W] bool: pixels on a geometric edge (another surface, a crease, or a
+    depth jump off the plane of the neighbour) or a texture edge (colour step)
+    next to a 4-neighbour."""
+    key = mat_key.reshape(height, width)
+    t = h.t.reshape(height, width)
+    n = h.normal.reshape(height, width, 3)
+    r = dirs.reshape(height, width, 3)
+    c = col.reshape(height, width, 3)
+    edge = np.zeros((height, width), bool)
+    for sa, sb in (((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
+                   ((slice(0, -1), slice(None)), (slice(1, None), slice(None)))):
+        na = n[sa]
+        crease = np.einsum("ijk,ijk->ij", na, n[sb]) < 0.98
+        # depth the neighbour's ray would have on this pixel's plane (grazing ground is no edge)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            t_pred = t[sa] * np.einsum("ijk,ijk->ij", na, r[sa]) / np.einsum("ijk,ijk->ij", na, r[sb])
+            jump = ~(np.abs(t_pred - t[sb]) <= 0.01 * t[sb])
+        step = np.abs(c[sa] - c[sb]).max(-1) > EDGE_CONTRAST
+        both = np.isfinite(t[sa]) & np.isfinite(t[sb])       # sky next to sky is no edge; sky next to a hit is (key)
+        e = (key[sa] != key[sb]) | ((crease | jump) & both) | step
+        edge[sa] |= e
+        edge[sb] |= e
+    return edge.ravel()
 
 
 def render_camera(caster: Caster, actors: ActorScene, T_G_cam: np.ndarray, K: np.ndarray, width: int, height: int,
-                  supersample: int = 2, shadows: bool = True) -> CameraRender:
-    """Render one image. Colour: mean of supersample^2 rays per pixel; depth,
-    instance and sky from the ray through the pixel centre (integer pixel
-    coordinates, as KITTI's K assumes)."""
+                  supersample: int = 2, shadows: bool = True, adaptive: bool = True) -> CameraRender:
+    """Render one image. Depth, instance and sky come from the ray through the
+    pixel centre (integer pixel coordinates, as KITTI's K assumes). Colour is
+    the mean of supersample^2 rays per pixel; with `adaptive`, only where the
+    centre samples show an edge (another surface, a depth jump, a crease or a
+    colour step to a neighbour) and the centre sample elsewhere, where the
+    band-limited textures are smooth at the pixel scale anyway."""
     n = supersample
     d_cam, norm = _camera_rays(K, width, height, n)
     R = T_G_cam[:3, :3].astype(F32)
     c = T_G_cam[:3, 3].astype(F32)
-    rays = np.empty((len(d_cam), 6), F32)
-    rays[:, :3] = c
-    np.matmul(d_cam, R.T, out=rays[:, 3:])
-    dirs = rays[:, 3:]
-    h = caster.cast(rays, actors)
     hw = width * height
     n_sub = n * n * hw
-    fin = np.isfinite(h.t[:n_sub])
-    hit = np.nonzero(fin)[0]
-    miss = np.nonzero(~fin)[0]
-    col = np.empty((n_sub, 3), F32)
     pix_angle = 1.0 / float(K[0, 0])
-    if len(hit):
-        dist = h.t[hit] * norm[hit]
-        cos = np.abs(np.einsum("ij,ij->i", dirs[hit], h.normal[hit])) / norm[hit]
-        fp = (0.6 * pix_angle) * dist / np.maximum(cos, 0.15)
-        col[hit] = _shade(caster, h, hit, c, dirs, fp.astype(F32), shadows, actors)
-    if len(miss):
-        col[miss] = sky(dirs[miss] / norm[miss, None], caster.layout.sun, caster.layout.tex_seed, pix_angle)
-    rgb = col.reshape(n * n, height, width, 3).mean(0)
-    depth = h.t[n_sub:].reshape(height, width).astype(F32)
+
+    def rays_of(idx):
+        r = np.empty((len(idx), 6), F32)
+        r[:, :3] = c
+        np.matmul(d_cam[idx], R.T, out=r[:, 3:])
+        return r
+
+    if adaptive and n > 1:
+        ctr = np.arange(n_sub, n_sub + hw)
+        col_c, h = _colour(caster, actors, rays_of(ctr), norm[ctr], pix_angle, shadows)
+        fin = np.isfinite(h.t)
+        key = np.full(hw, -1, np.int64)
+        k = np.nonzero(fin)[0]
+        if len(k):
+            mat, rows, _, inst = caster.attributes(h, k, actors)
+            key[k] = (rows.astype(np.int64) * 64 + mat) * 65536 + inst + 1
+        edge = np.nonzero(_needs_supersampling(col_c, h, key, d_cam[ctr] @ R.T, width, height))[0]
+        log.debug("supersampled %.0f%% of the pixels", 100.0 * len(edge) / hw)
+        rgb = col_c
+        if len(edge):
+            sub = (np.arange(n * n)[:, None] * hw + edge[None, :]).ravel()
+            col_s, _ = _colour(caster, actors, rays_of(sub), norm[sub], pix_angle, shadows)
+            rgb = col_c.copy()
+            rgb[edge] = col_s.reshape(n * n, len(edge), 3).mean(0)
+        rgb = rgb.reshape(height, width, 3)
+    else:
+        all_idx = np.arange(n_sub + hw)
+        col, h_all = _colour(caster, actors, rays_of(all_idx), norm, pix_angle, shadows)
+        rgb = col[:n_sub].reshape(n * n, height, width, 3).mean(0)
+        h = Hits(h_all.t[n_sub:], h_all.mesh_id[n_sub:], h_all.prim[n_sub:], h_all.uv[n_sub:], h_all.normal[n_sub:])
+    depth = h.t.reshape(height, width).astype(F32)
     inst = np.full(hw, -1, np.int32)
-    chit = np.nonzero(np.isfinite(h.t[n_sub:]))[0]
+    chit = np.nonzero(np.isfinite(h.t))[0]
     if len(chit):
-        inst[chit] = caster.attributes(h, chit + n_sub, actors)[3]
+        inst[chit] = caster.instances(h, chit, actors)
     return CameraRender(np.clip(rgb, 0, 1).astype(F32), depth, inst.reshape(height, width), ~np.isfinite(depth))
 
 
@@ -247,9 +324,9 @@ def render_lidar(caster: Caster, actors: ActorScene, T_G_velo: np.ndarray, dirs_
     h = caster.cast(rays, actors)
     keep = np.nonzero((h.t < max_range) & (h.t > 0.5))[0]
     pos = c[None, :].astype(F32) + dirs[keep] * h.t[keep, None]
-    mat, prm, tex, inst = caster.attributes(h, keep, actors)
+    mat, rows, tex, inst = caster.attributes(h, keep, actors)
     fp = (h.t[keep] * 0.003).astype(F32)
-    alb = albedo(mat, prm, tex, pos, fp, caster.layout)
+    alb = albedo(mat, rows, caster.params, tex, pos, fp, caster.layout)
     lum = alb @ np.array([0.3, 0.59, 0.11], F32)
     refl = np.clip(0.05 + 0.85 * lum ** 0.8 * np.exp(-h.t[keep] / 150.0), 0.0, 1.0)
     p_velo = dirs_velo[keep] * h.t[keep, None]

@@ -23,12 +23,26 @@ def _att(freq: float | np.ndarray, fp: np.ndarray) -> np.ndarray:
 
 
 def _bn2(x, y, seed, freq, fp):
-    """Band-limited 2D noise in [-0.5, 0.5]."""
-    return (noise2(x * freq, y * freq, seed) - F32(0.5)) * _att(freq, fp)
+    """Band-limited 2D noise in [-0.5, 0.5]; evaluated only where it is not filtered away."""
+    a = _att(freq, fp)
+    live = np.nonzero(a > 0)[0]
+    out = np.zeros(np.shape(x), F32)
+    if len(live) == len(a):
+        return (noise2(x * freq, y * freq, seed) - F32(0.5)) * a
+    if len(live):
+        out[live] = (noise2(x[live] * freq, y[live] * freq, seed) - F32(0.5)) * a[live]
+    return out
 
 
 def _bn3(x, y, z, seed, freq, fp):
-    return (noise3(x * freq, y * freq, z * freq, seed) - F32(0.5)) * _att(freq, fp)
+    a = _att(freq, fp)
+    live = np.nonzero(a > 0)[0]
+    out = np.zeros(np.shape(x), F32)
+    if len(live) == len(a):
+        return (noise3(x * freq, y * freq, z * freq, seed) - F32(0.5)) * a
+    if len(live):
+        out[live] = (noise3(x[live] * freq, y[live] * freq, z[live] * freq, seed) - F32(0.5)) * a[live]
+    return out
 
 
 def _bfbm2(x, y, seed, freq, octaves, fp, lac=2.07):
@@ -51,33 +65,47 @@ def _grey(g: np.ndarray, tint=(1.0, 1.0, 1.0)) -> np.ndarray:
     return g[:, None] * np.asarray(tint, F32)[None, :]
 
 
-def albedo(mat: np.ndarray, prm: np.ndarray, tex: np.ndarray, pos: np.ndarray, fp: np.ndarray, lay) -> np.ndarray:
-    """[N,3] albedo in [0,1] for hits with material ids mat [N], parameter rows
-    prm [N,16], surface coordinates tex [N,3], world positions pos [N,3] and
-    pixel footprints fp [N] (metres)."""
-    out = np.zeros((len(mat), 3), F32)
+def albedo(mat: np.ndarray, rows: np.ndarray, params: np.ndarray, tex: np.ndarray, pos: np.ndarray, fp: np.ndarray,
+           lay) -> np.ndarray:
+    """[N,3] albedo in [0,1] for hits with material ids mat [N], parameter row
+    indices rows [N] into params [P,16], surface coordinates tex [N,3], world
+    positions pos [N,3] and pixel footprints fp [N] (metres)."""
+    out = np.empty((len(mat), 3), F32)
     seed = lay.tex_seed
     c = F32(lay.cfg.texture_contrast)
-    for m in np.nonzero(np.bincount(mat, minlength=1))[0]:
-        i = np.nonzero(mat == m)[0]
+    present = np.nonzero(np.bincount(mat, minlength=1))[0]
+    for m in present:
+        i = np.nonzero(mat == m)[0] if len(present) > 1 else slice(None)
         fn = _SHADERS.get(int(m))
         if fn is None:
             out[i] = 0.5
             continue
-        out[i] = fn(prm[i], tex[i], pos[i], fp[i], seed + 1000 * int(m), c, lay)
-    return np.clip(out, 0.0, 1.0)
+        out[i] = fn(params[rows[i]], tex[i], pos[i], fp[i], seed + 1000 * int(m), c, lay)
+    np.clip(out, 0.0, 1.0, out=out)
+    return out
 
 
 def _road(prm, tex, pos, fp, seed, c, lay):
     s, d = tex[:, 0], tex[:, 1]
-    g = 0.27 + c * (0.16 * _bfbm2(s, d, seed, 0.07, 3, fp) + 0.2 * _bfbm2(s, d, seed + 1, 1.1, 4, fp))
-    grit = noise2(s * 37.0, d * 37.0, seed + 2)
-    a = _att(37.0, fp)
-    g = g + c * a * (0.16 * _smooth(0.78, 0.86, grit) - 0.07 * _smooth(0.2, 0.1, grit))
+    g = 0.27 + c * (0.16 * _bfbm2(s, d, seed, 0.07, 3, fp) + 0.3 * _bfbm2(s, d, seed + 1, 1.1, 4, fp))
+    grit = 0.5 + _bn2(s, d, seed + 2, 37.0, fp)     # attenuated towards 0.5, where both terms vanish
+    g = g + c * (0.2 * _smooth(0.74, 0.84, grit) - 0.09 * _smooth(0.22, 0.1, grit))
+    # cracks and tar repairs: thin dark lines and blotches at metre scale (features for matching)
     crack = np.abs(fbm2(s, d, seed + 4, octaves=2, freq=0.3) - 0.5)
-    g = g * (1.0 - 0.45 * _att(40.0, fp) * _smooth(0.012, 0.004, crack))
+    g = g * (1.0 - 0.5 * _att(30.0, fp) * _smooth(0.014, 0.004, crack))
+    tar = _smooth(0.6, 0.64, fbm2(s, d, seed + 7, octaves=3, freq=0.45))
+    g = g * (1.0 - 0.3 * tar * _att(2.0, fp))
     patch = _smooth(0.62, 0.66, fbm2(s, d, seed + 5, octaves=2, freq=0.05))
     g = g * (1.0 - 0.25 * patch)
+    # manhole and drain covers every few tens of metres
+    cell = np.floor(s / 17.0)
+    hc = cell_hash2(cell, np.floor(d / 3.0), seed + 8)
+    cs = (cell + 0.2 + 0.6 * hc) * 17.0
+    cd = (np.floor(d / 3.0) + 0.5) * 3.0
+    r = np.hypot(s - cs, d - cd)
+    cover = (hc > 0.55) & (r < 0.32)
+    ring = np.sin(r * 60.0) > 0.3
+    g = np.where(cover, np.where(ring, 0.18, 0.3) * (0.8 + 0.4 * hc), g)
     rgb = _grey(g, (1.0, 0.99, 0.96))
     paint = np.zeros(len(s), F32)
     for k, mk in enumerate(lay.markings):
@@ -142,25 +170,36 @@ def _facade(prm, tex, pos, fp, seed, c, lay):
     stain = _bfbm2(u + bseed, z, seed, 0.35, 3, fp)
     grain = _bfbm2(u + bseed, z, seed + 1, 6.0, 2, fp, lac=2.9)
     g = 1.0 + c * (0.35 * stain + 0.25 * grain)
-    # bricks
-    bh, bl = 0.075, 0.25
-    row = np.floor(z / bh)
-    col = np.floor(u / bl + 0.5 * np.mod(row, 2))
-    bh_rand = cell_hash2(col + bseed, row, seed + 2)
-    fz = np.mod(z / bh, 1.0)
-    fu = np.mod(u / bl + 0.5 * np.mod(row, 2), 1.0)
-    mortar = np.maximum(_smooth(0.16, 0.08, fz), _smooth(0.05, 0.02, fu)) * _att(1.0 / bh, fp)
-    brick = np.where(style == 1, 1.0, 0.0).astype(F32)
-    g = g * (1 + brick * (0.35 * (bh_rand - 0.5) * _att(1.0 / bl, fp)))
+    # bricks (only on brick facades)
+    mortar = np.zeros(n, F32)
+    kb = np.nonzero(style == 1)[0]
+    if len(kb):
+        bh, bl = 0.075, 0.25
+        ub, zb, fb = u[kb], z[kb], fp[kb]
+        row = np.floor(zb / bh)
+        shift = 0.5 * np.mod(row, 2)
+        col = np.floor(ub / bl + shift)
+        rnd = cell_hash2(col + bseed[kb], row, seed + 2)
+        fz = zb / bh - row
+        fu = ub / bl + shift - col
+        mortar[kb] = np.maximum(_smooth(0.16, 0.08, fz), _smooth(0.05, 0.02, fu)) * _att(1.0 / bh, fb)
+        g[kb] *= 1 + 0.35 * (rnd - 0.5) * _att(1.0 / bl, fb)
     # concrete panels
-    panel = np.where(style == 2, 1.0, 0.0).astype(F32)
-    pu, pz = np.mod(u / 1.5, 1.0), np.mod(z / (floor_h * 0.5), 1.0)
-    pj = np.maximum(_smooth(0.02, 0.005, np.minimum(pu, 1 - pu)), _smooth(0.03, 0.01, np.minimum(pz, 1 - pz)))
-    pr = cell_hash2(np.floor(u / 1.5) + bseed, np.floor(z / (floor_h * 0.5)), seed + 3)
-    g = g * (1 + panel * (0.12 * (pr - 0.5) - 0.35 * pj * _att(20.0, fp)))
+    kp = np.nonzero(style == 2)[0]
+    if len(kp):
+        up, zp, ph = u[kp] / 1.5, z[kp], floor_h[kp] * 0.5
+        pu, pz = np.mod(up, 1.0), np.mod(zp / ph, 1.0)
+        pj = np.maximum(_smooth(0.02, 0.005, np.minimum(pu, 1 - pu)), _smooth(0.03, 0.01, np.minimum(pz, 1 - pz)))
+        pr = cell_hash2(np.floor(up) + bseed[kp], np.floor(zp / ph), seed + 3)
+        g[kp] *= 1 + 0.12 * (pr - 0.5) - 0.35 * pj * _att(20.0, fp[kp])
     dirt = 1.0 - 0.3 * np.exp(-z / 0.7) * (0.5 + noise2(u * 2.0, z * 2.0, seed + 4))
+    # a cornice band at every floor line and streaks of rain under the windows
+    fl = np.mod(z, floor_h)
+    g = g * (1.0 - 0.22 * _smooth(0.14, 0.1, fl) * _att(8.0, fp) + 0.12 * _smooth(0.2, 0.14, np.abs(fl - 0.17)))
+    streak = _smooth(0.55, 0.8, noise2(u * 6.0 + bseed, z * 0.4, seed + 9)) * _att(6.0, fp)
+    g = g * (1.0 - 0.18 * streak)
     rgb = base * (g * dirt)[:, None]
-    rgb = rgb * (1 - brick * mortar)[:, None] + (brick * mortar)[:, None] * np.array([0.72, 0.7, 0.66], F32)
+    rgb = rgb * (1 - mortar)[:, None] + mortar[:, None] * np.array([0.72, 0.7, 0.66], F32)
     # windows
     wc = np.floor(u / spacing)
     wf = np.floor(z / floor_h)
