@@ -75,7 +75,7 @@ def box_visible(drive: Drive, inst: Instance, frame: int) -> bool:
 
 
 def object_points(drive: Drive, inst: Instance, frame_ids: list[int], images: dict[int, np.ndarray],
-                  s: GraphSettings, seed: int) -> tuple[np.ndarray, np.ndarray]:
+                  s: GraphSettings, seed: int, scans: dict) -> tuple[np.ndarray, np.ndarray]:
     """LiDAR points inside the box accumulated over the training frames, in the
     box frame, coloured from the image of the frame they were scanned in; random
     points on the box surface if the LiDAR saw too little."""
@@ -83,16 +83,26 @@ def object_points(drive: Drive, inst: Instance, frame_ids: list[int], images: di
     half = np.asarray(inst.size, dtype=np.float64) / 2
     pts, cols = [], []
     for fi in frame_ids:
-        f = drive.frames[fi]
-        if fi not in inst.T_world_obj or f.lidar_path is None or f.T_world_lidar is None:
+        if fi not in inst.T_world_obj or fi not in scans:
             continue
-        w = drive.load_lidar(f)[:, :3].astype(np.float64) @ f.T_world_lidar[:3, :3].T + f.T_world_lidar[:3, 3]
+        w = scans[fi][0]
         T_obj_world = invert_T(inst.T_world_obj[fi])
-        m = in_boxes(w, [(T_obj_world, half)], margin=0.1)
+        # Only the scan points near the box (KD-tree of the scan, built once per frame).
+        tree = scans.setdefault(("tree", fi), None)
+        if tree is None:
+            from scipy.spatial import cKDTree
+
+            tree = scans[("tree", fi)] = cKDTree(w)
+        near = np.asarray(tree.query_ball_point(inst.T_world_obj[fi][:3, 3], float(np.linalg.norm(half)) + 0.2),
+                          dtype=np.int64)
+        if len(near) == 0:
+            continue
+        wn = w[near]
+        m = in_boxes(wn, [(T_obj_world, half)], margin=0.1)
         if not m.any():
             continue
-        rgb, seen, _ = colour_points(drive, [fi], w[m], images, occlusion=False)
-        p = w[m] @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
+        rgb, seen, _ = colour_points(drive, [fi], wn[m], images, occlusion=False)
+        p = wn[m] @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
         pts.append(p[seen])
         cols.append(rgb[seen])
     xyz = np.concatenate(pts) if pts else np.zeros((0, 3))
@@ -121,7 +131,7 @@ def object_points(drive: Drive, inst: Instance, frame_ids: list[int], images: di
 
 def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: InitSettings,
                       boxes: dict[int, list[Box]], images: dict[int, np.ndarray],
-                      sky: dict[int, np.ndarray] | None) -> InitPoints:
+                      sky: dict[int, np.ndarray] | None, scans: dict) -> InitPoints:
     mode = s.init
     if mode == "auto":
         mode = "ply" if s.init_points else ("lidar" if drive.has_lidar else "triangulated")
@@ -141,7 +151,8 @@ def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init
 
             raise InputError(f"no '{mode}' initialiser available for this drive", drive.root,
                              "pass a point cloud with --init-points (e.g. from `gsmap triangulate`)")
-        pts = fn(drive, frame_ids, init_s, boxes, images, sky)
+        pts = fn(drive, frame_ids, init_s, boxes, images, sky, scans=scans) if mode == "lidar" else \
+            fn(drive, frame_ids, init_s, boxes, images, sky)
     return add_extra_points(drive, frame_ids, init_s, pts, images, sky)
 
 
@@ -150,7 +161,10 @@ def init_graph(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: Ini
     """The initial graph: background, one node per dynamic instance, sky."""
     rigid_inst, person_inst = dynamic_instances(drive, s)
     boxes = boxes_by_frame(rigid_inst + person_inst)
-    bgp = background_points(drive, frame_ids, s, init_s, boxes, images, sky)
+    from gsmap.scene.init_points import world_scans
+
+    scans = world_scans(drive, frame_ids) if drive.has_lidar else {}
+    bgp = background_points(drive, frame_ids, s, init_s, boxes, images, sky, scans)
     scales = knn_scales(bgp.xyz, min_scale=0.01, max_scale=max(2.0, 0.02 * init_s.far_radius))
     # Sparse (random, far) points get big kNN scales; a Gaussian a few metres from a
     # camera must not cover the whole image (slow, and it smears): cap the scale at
@@ -179,7 +193,7 @@ def init_graph(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: Ini
             dyn.append(make_smpl_node(f"smpl_{label}_{inst.id}", body, Path(s.smpl_params) / f"{inst.id}.npz", inst,
                                       sh_degree=s.sh_degree, seed=k))
             continue
-        xyz, rgb = object_points(drive, inst, frame_ids, images, s, seed=k)
+        xyz, rgb = object_points(drive, inst, frame_ids, images, s, seed=k, scans=scans)
         gs = GaussianSet.from_points(xyz, rgb, sh_degree=s.sh_degree, init_opacity=0.5,
                                      scales=knn_scales(xyz, min_scale=0.01, max_scale=0.3))
         if inst.is_person:

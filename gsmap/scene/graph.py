@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from gsmap.scene.deformable import DeformableNode
-from gsmap.scene.nodes import BackgroundNode, Node
+from gsmap.scene.nodes import BackgroundNode, Node, WorldGaussians
 from gsmap.scene.rigid import RigidNode
 from gsmap.scene.sh import eval_sh
 from gsmap.scene.sky import SkyNode
@@ -29,7 +29,8 @@ class GraphRender:
     rgb_gaussians: torch.Tensor        # [H,W,3] C_G
     means2d: torch.Tensor | None       # [N,2] of the concatenated Gaussians (retain_grad for densification)
     radii: torch.Tensor | None         # [N]
-    slices: list[tuple[Node, int, int]] = field(default_factory=list)   # (node, start, count) in the concatenation
+    slices: list = field(default_factory=list)   # (node, start, count, indices into the node or None=all)
+    log_scales: torch.Tensor | None = None  # [N,3] of the rendered Gaussians (regularisers)
     info: dict = field(default_factory=dict)
 
 
@@ -56,9 +57,26 @@ class SceneGraph:
     def num_gaussians(self) -> int:
         return sum(len(n.gaussians) for n in self.gaussian_nodes())
 
-    def gather(self, t: float | None, static: bool, cam_centre: torch.Tensor, sh_degree: int | None):
+    @staticmethod
+    def _visible(means: torch.Tensor, log_scales: torch.Tensor, Tcw: torch.Tensor, K: torch.Tensor,
+                 width: int, height: int) -> torch.Tensor:
+        """Indices of Gaussians that can touch the image: centre in front of the
+        camera and within the image grown by the Gaussian's 3-sigma footprint."""
+        m = means.detach()
+        pc = m @ Tcw[:3, :3].T + Tcw[:3, 3]
+        z = pc[:, 2]
+        zc = z.clamp_min(1e-3)
+        r = 3 * log_scales.detach().max(-1).values.exp() * K[0, 0] / zc
+        u = K[0, 0] * pc[:, 0] / zc + K[0, 2]
+        v = K[1, 1] * pc[:, 1] / zc + K[1, 2]
+        ok = (z > 0.05) & (u > -r - 2) & (u < width + r + 1) & (v > -r - 2) & (v < height + r + 1)
+        return torch.nonzero(ok)[:, 0]
+
+    def gather(self, t: float | None, static: bool, cam_centre: torch.Tensor, sh_degree: int | None,
+               Tcw: torch.Tensor | None = None, K: torch.Tensor | None = None, width: int = 0, height: int = 0):
         """World-space means, quats, scales, opacities, colours [N,3] of the
-        nodes present at t, and their slices."""
+        nodes present at t (frustum-culled if the camera is given), and their
+        slices (node, start, count, indices into the node's Gaussians)."""
         parts, slices, start = [], [], 0
         for node in self.gaussian_nodes():
             if node.kind != "background" and (static or t is None or not node.active(t)):
@@ -66,18 +84,29 @@ class SceneGraph:
             if len(node.gaussians) == 0:
                 continue
             w = node.world(t)
+            idx = None
+            if Tcw is not None:
+                idx = self._visible(w.means, w.log_scales, Tcw, K, width, height)
+                if len(idx) == 0:
+                    continue
+                if len(idx) < len(node.gaussians):
+                    w = WorldGaussians(w.means[idx], w.quats[idx], w.log_scales[idx], w.opacity_logits[idx],
+                                       w.sh[idx], w.R_world_local)
+                else:
+                    idx = None
             dirs = w.means.detach() - cam_centre
             if w.R_world_local is not None:
                 dirs = dirs @ w.R_world_local.detach()    # into the node frame: SH live there
             dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-9)
             deg = node.gaussians.sh_degree if sh_degree is None else min(sh_degree, node.gaussians.sh_degree)
             rgb = eval_sh(w.sh, dirs, deg)
-            parts.append((w.means, w.quats, torch.exp(w.log_scales), torch.sigmoid(w.opacity_logits), rgb))
-            slices.append((node, start, len(node.gaussians)))
-            start += len(node.gaussians)
+            n = w.means.shape[0]
+            parts.append((w.means, w.quats, torch.exp(w.log_scales), torch.sigmoid(w.opacity_logits), rgb, w.log_scales))
+            slices.append((node, start, n, idx))
+            start += n
         if not parts:
             return None, slices
-        cat = [torch.cat([p[i] for p in parts]) for i in range(5)]
+        cat = [torch.cat([p[i] for p in parts]) for i in range(6)]
         return cat, slices
 
     def render(self, T_world_cam, K, width: int, height: int, *, t: float | None = None, static: bool = False,
@@ -87,7 +116,7 @@ class SceneGraph:
 
         Tcw, centre = camera_tensors(T_world_cam)
         Kt = torch.as_tensor(np.asarray(K), dtype=torch.float32) if not torch.is_tensor(K) else K.float()
-        cat, slices = self.gather(t, static, centre, sh_degree)
+        cat, slices = self.gather(t, static, centre, sh_degree, Tcw, Kt, int(width), int(height))
         if cat is None:
             rgb_g = torch.zeros(height, width, 3)
             depth = torch.zeros(height, width)
@@ -100,11 +129,12 @@ class SceneGraph:
             r = rasterize(g, cam, backend=backend)
             rgb_g, depth, alpha, means2d, radii, info = r.rgb, r.depth, r.alpha, r.means2d, r.radii, r.info
         rgb = rgb_g
+        log_scales = cat[5] if cat is not None else None
         if with_sky and self.sky is not None:
             R_world_cam = torch.as_tensor(np.asarray(T_world_cam, dtype=np.float64)[:3, :3] if not torch.is_tensor(T_world_cam)
                                           else T_world_cam[:3, :3].double()).float()
             rgb = rgb_g + (1 - alpha)[..., None] * self.sky.render(Kt, R_world_cam, width, height)
-        return GraphRender(rgb, depth, alpha, rgb_g, means2d, radii, slices, info)
+        return GraphRender(rgb, depth, alpha, rgb_g, means2d, radii, slices=slices, info=info, log_scales=log_scales)
 
     # ------------------------------------------------------------------ map store
     def to_node_data(self) -> list:

@@ -57,11 +57,25 @@ def in_boxes(xyz: np.ndarray, boxes: list[Box], margin: float, floor: float = 0.
     """[N] bool: inside any box (enlarged by margin; the floor raised by `floor`
     so the road under a car stays)."""
     hit = np.zeros(len(xyz), dtype=bool)
+    tree = None
+    if len(boxes) > 8 and len(xyz) > 20_000:
+        # Many boxes over a big cloud: test only the points near each box.
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(xyz)
     for T_obj_world, half in boxes:
-        p = xyz @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
         lo = -half - margin
         lo[2] = -half[2] + floor
         hi = half + margin
+        if tree is not None:
+            R, t = T_obj_world[:3, :3], T_obj_world[:3, 3]
+            idx = np.asarray(tree.query_ball_point(-R.T @ t, float(np.linalg.norm(np.maximum(abs(lo), hi)))), dtype=np.int64)
+            if len(idx) == 0:
+                continue
+            p = xyz[idx] @ R.T + t
+            hit[idx[np.all((p >= lo) & (p <= hi), axis=1)]] = True
+            continue
+        p = xyz @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
         hit |= np.all((p >= lo) & (p <= hi), axis=1)
     return hit
 
@@ -126,21 +140,34 @@ def voxel_downsample(xyz: np.ndarray, voxel: float) -> np.ndarray:
     return np.asarray(pc.voxel_down_sample(voxel).points)
 
 
-def lidar_points(drive: Drive, frame_ids: list[int], settings: InitSettings, boxes_per_frame: dict[int, list[Box]],
-                 images: dict[int, np.ndarray], sky: dict[int, np.ndarray] | None = None) -> InitPoints:
-    """Accumulated, box-cleaned, voxelised, coloured LiDAR of the training frames."""
-    rng = np.random.default_rng(settings.seed)
-    chunks = []
+def world_scans(drive: Drive, frame_ids: list[int]) -> dict[int, np.ndarray]:
+    """LiDAR scans of the frames in world coordinates [M,3] (each read once)."""
+    out = {}
     for fi in frame_ids:
         f = drive.frames[fi]
         if f.lidar_path is None or f.T_world_lidar is None:
             continue
-        pts = drive.load_lidar(f)[:, :3].astype(np.float64)
-        r = np.linalg.norm(pts, axis=1)
-        pts = pts[(r > 1.5) & (r < settings.max_range)]
-        if len(pts) > settings.per_scan:
-            pts = pts[rng.choice(len(pts), settings.per_scan, replace=False)]
-        w = pts @ f.T_world_lidar[:3, :3].T + f.T_world_lidar[:3, 3]
+        p = drive.load_lidar(f)[:, :3].astype(np.float64)
+        r = np.linalg.norm(p, axis=1)
+        p = p[r > 1.5]
+        out[fi] = np.ascontiguousarray(p @ f.T_world_lidar[:3, :3].T + f.T_world_lidar[:3, 3]), r[r > 1.5]
+    return out
+
+
+def lidar_points(drive: Drive, frame_ids: list[int], settings: InitSettings, boxes_per_frame: dict[int, list[Box]],
+                 images: dict[int, np.ndarray], sky: dict[int, np.ndarray] | None = None,
+                 scans: dict | None = None) -> InitPoints:
+    """Accumulated, box-cleaned, voxelised, coloured LiDAR of the training frames."""
+    rng = np.random.default_rng(settings.seed)
+    scans = world_scans(drive, frame_ids) if scans is None else scans
+    chunks = []
+    for fi in frame_ids:
+        if fi not in scans:
+            continue
+        w, r = scans[fi][0], scans[fi][1]
+        w = w[r < settings.max_range]
+        if len(w) > settings.per_scan:
+            w = w[rng.choice(len(w), settings.per_scan, replace=False)]
         boxes = boxes_per_frame.get(fi, [])
         if boxes:
             w = w[~in_boxes(w, boxes, settings.box_margin)]

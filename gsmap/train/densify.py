@@ -19,13 +19,16 @@ class DensifyStats:
         self.grad = torch.zeros(n)
         self.count = torch.zeros(n)
 
-    def add(self, g2d: torch.Tensor, radii: torch.Tensor, width: int, height: int) -> None:
-        """g2d [n,2] gradient w.r.t. pixel means; radii [n] (0 = culled)."""
+    def add(self, g2d: torch.Tensor, radii: torch.Tensor, width: int, height: int,
+            idx: torch.Tensor | None = None) -> None:
+        """g2d [n,2] gradient w.r.t. pixel means; radii [n] (0 = culled); idx [n]
+        the node's Gaussians they belong to (None: all, in order)."""
         vis = radii > 0
         # 3DGS measures the gradient in NDC units: pixels * (W/2, H/2).
-        g = g2d * torch.tensor([width / 2.0, height / 2.0])
-        self.grad[vis] += g[vis].norm(dim=-1)
-        self.count[vis] += 1
+        g = (g2d[vis] * torch.tensor([width / 2.0, height / 2.0])).norm(dim=-1)
+        rows = torch.nonzero(vis)[:, 0] if idx is None else idx[vis]
+        self.grad.index_add_(0, rows, g)
+        self.count.index_add_(0, rows, torch.ones_like(g))
 
     def reset(self, n: int) -> None:
         self.grad = torch.zeros(n)

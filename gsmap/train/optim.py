@@ -20,8 +20,12 @@ class NamedAdam:
             p.grad = None
 
     @torch.no_grad()
-    def step(self) -> None:
+    def step(self, rows: dict[str, torch.Tensor] | None = None) -> None:
+        """Adam step. `rows`: name -> row indices that were rendered; only those
+        rows (and their moments) are updated, as gsplat's selective Adam does,
+        so unseen Gaussians neither drift on stale momentum nor cost time."""
         b1, b2 = self.betas
+        rows = rows or {}
         for name, p in self.params.items():
             if p.grad is None:
                 continue
@@ -29,6 +33,17 @@ class NamedAdam:
             if st is None:
                 st = self.state[name] = {"step": 0, "m": torch.zeros_like(p), "v": torch.zeros_like(p)}
             st["step"] += 1
+            idx = rows.get(name)
+            if idx is not None:
+                g = p.grad[idx]
+                m = st["m"][idx].mul_(b1).add_(g, alpha=1 - b1)
+                v = st["v"][idx].mul_(b2).addcmul_(g, g, value=1 - b2)
+                st["m"][idx] = m
+                st["v"][idx] = v
+                bc1 = 1 - b1 ** st["step"]
+                bc2 = 1 - b2 ** st["step"]
+                p[idx] = p[idx] - (self.lrs[name] / bc1) * m / ((v / bc2).sqrt_().add_(self.eps))
+                continue
             g = p.grad
             st["m"].mul_(b1).add_(g, alpha=1 - b1)
             st["v"].mul_(b2).addcmul_(g, g, value=1 - b2)

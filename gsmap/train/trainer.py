@@ -82,12 +82,11 @@ def _means_lr(node, cfg: BuildConfig, extent: float, step: int) -> float:
     return exp_decay(step, cfg.iters, cfg.lr_means * scale, cfg.lr_means_final * scale)
 
 
-def _regularisers(graph, slices, t: float, cfg: BuildConfig) -> torch.Tensor:
+def _regularisers(graph, out, t: float, cfg: BuildConfig) -> torch.Tensor:
     reg = torch.zeros(())
-    if cfg.lambda_aniso > 0:
-        reg = reg + cfg.lambda_aniso * torch.stack([anisotropy_loss(n.gaussians.params["log_scales"], cfg.aniso_max_ratio)
-                                                    for n, _, _ in slices]).sum() if slices else reg
-    for node, _, _ in slices:
+    if cfg.lambda_aniso > 0 and out.log_scales is not None:
+        reg = reg + cfg.lambda_aniso * anisotropy_loss(out.log_scales, cfg.aniso_max_ratio)
+    for node, _, _, _ in out.slices:
         if node.kind in ("rigid", "smpl") and cfg.lambda_pose_smooth > 0:
             reg = reg + cfg.lambda_pose_smooth * node.regularisation(t)
         elif node.kind == "deformable":
@@ -249,7 +248,7 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
             out = graph.render(fd.T_world_cam, L.K, L.width, L.height, t=float(fi), sh_degree=sh_deg, backend=backend)
             if out.means2d is not None and out.means2d.requires_grad:
                 out.means2d.retain_grad()
-            reg = _regularisers(graph, out.slices, float(fi), cfg)
+            reg = _regularisers(graph, out, float(fi), cfg)
             loss, terms = total_loss(out.rgb, L.rgb, lambda_ssim=cfg.lambda_ssim, depth=out.depth, lidar=L.lidar,
                                      lambda_depth=cfg.lambda_depth, alpha=out.alpha, sky=L.sky,
                                      lambda_opacity=cfg.lambda_opacity, reg=reg)
@@ -264,9 +263,11 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
             loss.backward()
             if out.means2d is not None and out.means2d.grad is not None and step < densify_stop:
                 g2 = out.means2d.grad
-                for node, s0, n in out.slices:
-                    stats[node.name].add(g2[s0:s0 + n], out.radii[s0:s0 + n], L.width, L.height)
-            opt.step()
+                for node, s0, n, idx in out.slices:
+                    stats[node.name].add(g2[s0:s0 + n], out.radii[s0:s0 + n], L.width, L.height, idx)
+            rows = {f"{node.name}.{k}": idx for node, _, _, idx in out.slices if idx is not None
+                    for k in node.gaussians.params}
+            opt.step(rows)
             opt.zero_grad()
             step1 = step + 1
             if cfg.densify_start <= step1 < densify_stop and step1 % cfg.densify_every == 0:
