@@ -37,6 +37,11 @@ class Actor:
     def s_at(self, t: float) -> float:
         return self.s0 + (-1.0 if self.reverse else 1.0) * self.speed * t
 
+    def positions(self, road: Road, times: np.ndarray) -> np.ndarray:
+        """[F,2] ground positions at many times (vectorised)."""
+        s = self.s0 + (-1.0 if self.reverse else 1.0) * self.speed * np.asarray(times, np.float64)
+        return road.point(s, np.full(len(s), self.d))
+
     def pose(self, road: Road, t: float) -> np.ndarray:
         """[4,4] T_G_obj at time t (bottom centre of the box)."""
         return road.frame(self.s_at(t), self.d, self.z, reverse=self.reverse)

@@ -89,7 +89,7 @@ def synthesize(out_dir: str | Path, config: SynthConfig, overwrite: bool = False
     rng_r = _tracklet_range(cfg)
     instances = []   # (id, actor, frames)
     for a in layout.actors:
-        d = np.array([np.linalg.norm(a.pose(layout.road, t)[:2, 3] - T_G_velo[i, :2, 3]) for i, t in enumerate(times)])
+        d = np.linalg.norm(a.positions(layout.road, times) - T_G_velo[:, :2, 3], axis=1)
         near = np.nonzero(d < rng_r)[0]
         if len(near):
             instances.append((len(instances), a, np.arange(near.min(), near.max() + 1)))

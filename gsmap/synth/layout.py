@@ -342,10 +342,10 @@ def _moving(P: _Params, rng, lay: Layout, cfg: SynthConfig, r0: float, duration:
         else:
             lane_speed[(side, k)] = cfg.speed_mps * rng.uniform(0.8, 1.3)
     taken: dict[tuple, list[float]] = {ln: [] for ln in lanes}
-    t_mid = 0.5 * duration
-    s_ego_mid = float(lay.ego_s(t_mid))
+    # the counts are per 6 s (60 frames) of driving: longer drives get more traffic
+    n_cars = int(round(cfg.moving_cars * max(1.0, duration / 6.0)))
     tries = 0
-    while len(out) < cfg.moving_cars and tries < 50 * max(cfg.moving_cars, 1):
+    while len(out) < n_cars and tries < 50 * max(n_cars, 1):
         tries += 1
         side, k = lanes[rng.integers(len(lanes))]
         v = lane_speed[(side, k)]
@@ -354,8 +354,9 @@ def _moving(P: _Params, rng, lay: Layout, cfg: SynthConfig, r0: float, duration:
             # ahead of the ego car and faster: it never runs into us
             s0 = rng.uniform(14.0, 60.0)
         else:
-            s_mid = s_ego_mid + rng.uniform(-50.0, 110.0)
-            s0 = s_mid + (v * t_mid if reverse else -v * t_mid)
+            t_ref = rng.uniform(0.0, duration)
+            s_ref = float(lay.ego_s(t_ref)) + rng.uniform(-50.0, 110.0)
+            s0 = s_ref + (v * t_ref if reverse else -v * t_ref)
         if any(abs(s0 - o) < 14.0 for o in taken[(side, k)]):
             continue
         label = "Truck" if rng.uniform() < cfg.trucks_frac else None
@@ -370,13 +371,16 @@ def _pedestrians(P: _Params, rng, lay: Layout, cfg: SynthConfig, kerb: float, du
     out: list[Actor] = []
     if cfg.sidewalk_width < 2.0:
         return out
-    s_ego_mid = float(lay.ego_s(0.5 * duration))
-    for _ in range(cfg.pedestrians):
+    # clear of tree trunks and poles near the kerb
+    d_min = max(1.5, cfg.tree_offset + 0.6 if cfg.tree_spacing > 0 else 0.0)
+    d_max = max(d_min, cfg.sidewalk_width - 0.45)
+    for _ in range(int(round(cfg.pedestrians * max(1.0, duration / 6.0)))):
         side = rng.choice([-1.0, 1.0])
-        d = side * (kerb + rng.uniform(1.5, cfg.sidewalk_width - 0.5))
+        d = side * (kerb + rng.uniform(d_min, d_max))
         speed = rng.uniform(1.1, 1.6)
         reverse = bool(rng.uniform() < 0.5)
-        s0 = s_ego_mid + rng.uniform(-40.0, 70.0)
+        t_ref = rng.uniform(0.0, duration)
+        s0 = float(lay.ego_s(t_ref)) + rng.uniform(-40.0, 70.0) + (speed * t_ref if reverse else -speed * t_ref)
         H = rng.uniform(1.6, 1.9)
         c = _CLOTH_COLOURS
         shirt = P.add(*(c[rng.integers(len(c))] * rng.uniform(0.85, 1.1)))

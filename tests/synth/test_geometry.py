@@ -97,9 +97,13 @@ def test_lidar_agrees_with_ground_truth_depth(tiny_drive, tiny_cfg):
     """Velodyne points projected with the written calibration land on the
     ground-truth depth: within 2 cm for >= 99% of the points on static surfaces
     (away from depth edges, where a pixel grid cannot say which surface a point is on)."""
+    check_lidar_depth(tiny_drive, tiny_cfg.frames)
+
+
+def check_lidar_depth(tiny_drive, frames: int, testable: float = 0.7) -> None:
     K, T_cam_velo, _, W, H = calib_chain(tiny_drive.parent)
     ok_all = n_all = n_static = 0
-    for k in range(tiny_cfg.frames):
+    for k in range(frames):
         name = f"{k:010d}"
         pts = np.fromfile(tiny_drive / "velodyne_points/data" / f"{name}.bin", np.float32).reshape(-1, 4)
         lab = np.fromfile(tiny_drive / "gt/lidar_instance" / f"{name}.bin", np.uint16)
@@ -121,7 +125,7 @@ def test_lidar_agrees_with_ground_truth_depth(tiny_drive, tiny_cfg):
         n_static += static.sum()
         n_all += sel.sum()
         ok_all += (np.abs(z[sel] - p[sel, 2]) < 0.02).sum()
-    assert n_all > 0.7 * n_static > 1000, "most static points must be testable"
+    assert n_all > testable * n_static > 1000, "most static points must be testable"
     assert ok_all / n_all >= 0.99, ok_all / n_all
 
 
@@ -137,12 +141,17 @@ def _tracklets(drive):
 
 
 def test_tracklet_boxes_contain_their_points(tiny_drive, tiny_cfg):
+    assert {"Car", "Pedestrian"} <= check_tracklets(tiny_drive, tiny_cfg.frames)
+
+
+def check_tracklets(tiny_drive, frames: int) -> set[str]:
+    """Every object's LiDAR points lie in its tracklet box; no static point lies inside a box."""
     trk = _tracklets(tiny_drive)
     scene = json.loads((tiny_drive / "gt/scene.json").read_text())
     assert [t["type"] for t in trk] == [i["class"] for i in scene["instances"]]
     checked = set()
     m = 0.02
-    for k in range(tiny_cfg.frames):
+    for k in range(frames):
         name = f"{k:010d}"
         pts = np.fromfile(tiny_drive / "velodyne_points/data" / f"{name}.bin", np.float32).reshape(-1, 4)[:, :3]
         lab = np.fromfile(tiny_drive / "gt/lidar_instance" / f"{name}.bin", np.uint16).astype(int) - 1
@@ -165,7 +174,22 @@ def test_tracklet_boxes_contain_their_points(tiny_drive, tiny_cfg):
             inside = (np.abs(ls[:, 0]) < t["l"] / 2 - 0.05) & (np.abs(ls[:, 1]) < t["w"] / 2 - 0.05) & \
                      (ls[:, 2] > 0.1) & (ls[:, 2] < t["h"] - 0.05)
             assert not inside.any(), (t['type'], k, ls[inside][:5])
-    assert {"Car", "Pedestrian"} <= checked
+    return checked
+
+
+@pytest.mark.parametrize("preset", ["boulevard", "highway"])
+def test_other_presets(tmp_path, tiny_cfg, preset):
+    from gsmap.config import resolve
+    from gsmap.synth import PRESETS, synthesize
+
+    cfg = resolve(PRESETS, preset, frames=2, scale=0.25, queries=1)
+    drive = synthesize(tmp_path / preset, cfg, progress=False)
+    scene = json.loads((drive / "gt/scene.json").read_text())
+    moving = [i for i in scene["instances"] if i["moving"]]
+    assert len(moving) >= (15 if preset == "highway" else 5)
+    assert "Car" in check_tracklets(drive, 2)
+    check_lidar_depth(drive, 2, testable=0.5)   # foliage: fewer points away from depth edges
+    _assert_poses_close(read_poses(drive / "gt/poses.txt"), generator_poses(cfg))
 
 
 def test_queries_off_the_path(tiny_drive, tiny_cfg):
