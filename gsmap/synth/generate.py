@@ -137,9 +137,10 @@ def synthesize(out_dir: str | Path, config: SynthConfig, overwrite: bool = False
         for inst_id, a, frames in instances:
             if i < frames[0] or i > frames[-1]:
                 continue
-            T_velo_obj = T_velo_G @ a.pose(layout.road, float(t))
+            T_G_obj = a.pose(layout.road, float(t))
+            T_velo_obj = T_velo_G @ T_G_obj
             rx, ry, rz = rpy_from_R(T_velo_obj[:3, :3])
-            occl, trunc = _visibility(a, T_cam_G @ a.pose(layout.road, float(t)), K, W, H,
+            occl, trunc = _visibility(a, T_cam_G @ T_G_obj, K, W, H,
                                       int(px_count[inst_id + 1]))
             poses_by_inst[inst_id][i] = TrackletPose(*T_velo_obj[:3, 3], rx, ry, rz, occl, trunc)
         if pbar is not None:
