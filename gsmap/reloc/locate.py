@@ -250,7 +250,7 @@ class LocateSession:
         # Render-and-refine.
         T = best.T_cam_world
         current = best
-        converged = False
+        converged = cfg.max_iters == 0   # single-shot: the anchor PnP is the answer
         last_delta = (np.inf, np.inf)
         for it in range(1, cfg.max_iters + 1):
             rgb, depth, K_r = self._render(T, K, size_q, timer)
