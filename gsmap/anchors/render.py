@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 DEFAULT_ALPHA_THRESHOLD = 0.5
+SKY_SKIP = 1.0 / 1024
 _CACHE_SIZE = 2
 _cache: "OrderedDict[tuple, dict[str, Any]]" = OrderedDict()
 _lock = threading.Lock()
@@ -83,16 +84,50 @@ def clear_cache() -> None:
         _cache.clear()
 
 
-def sky_colours(cubemap: torch.Tensor, K: np.ndarray, T_cam_world: np.ndarray, width: int, height: int) -> torch.Tensor:
-    """Sky colour [H,W,3] of every pixel, with the trainer's own cube-map lookup
-    (gsmap.scene.sky), so anchors show the sky exactly as training saw it."""
-    from gsmap.scene.sky import pixel_directions, sample_cubemap
+def sky_colours(cubemap: torch.Tensor, K: np.ndarray, T_cam_world: np.ndarray, width: int, height: int,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Sky colour of every pixel [H,W,3] (or only of the pixels in `mask` [H,W],
+    zeros elsewhere), with the trainer's own cube-map lookup (gsmap.scene.sky),
+    so anchors show the sky exactly as training saw it."""
+    from gsmap.scene.sky import sample_cubemap
 
     dev = cubemap.device
-    K_t = torch.as_tensor(np.asarray(K, np.float64), dtype=torch.float32, device=dev)
-    R_world_cam = torch.as_tensor(np.asarray(T_cam_world, np.float64)[:3, :3].T, dtype=torch.float32)
-    d = pixel_directions(K_t.cpu(), R_world_cam, int(width), int(height)).to(dev)
-    return sample_cubemap(cubemap, d).reshape(int(height), int(width), -1).clamp(0.0, 1.0)
+    H, W = int(height), int(width)
+    Kd = np.asarray(K, np.float64)
+    R_world_cam = torch.as_tensor(np.asarray(T_cam_world, np.float64)[:3, :3].T, dtype=torch.float32, device=dev)
+    out = torch.zeros(H * W, cubemap.shape[-1], device=dev)
+    idx = torch.arange(H * W, device=dev) if mask is None else torch.nonzero(mask.reshape(-1)).reshape(-1)
+    if len(idx) == 0:
+        return out.reshape(H, W, -1)
+    # the rays of gsmap.scene.sky.pixel_directions, for the selected pixels only
+    u = (idx % W).to(torch.float32)
+    v = (idx // W).to(torch.float32)
+    rays = torch.stack([(u - float(Kd[0, 2])) / float(Kd[0, 0]), (v - float(Kd[1, 2])) / float(Kd[1, 1]),
+                        torch.ones_like(u)], -1)
+    out[idx] = sample_cubemap(cubemap, rays @ R_world_cam.T).clamp(0.0, 1.0)
+    return out.reshape(H, W, -1)
+
+
+def visible_subset(g, K: np.ndarray, T_cam_world: np.ndarray, width: int, height: int, near: float = 0.01):
+    """The Gaussians whose footprint can touch the image (a conservative frustum
+    cull: centre in front of the camera and within the image grown by 3.5 sigma
+    of the largest axis, stretched by the off-axis perspective factor)."""
+    from gsmap.render import Gaussians
+
+    T = torch.as_tensor(np.asarray(T_cam_world, np.float64), dtype=torch.float32, device=g.means.device)
+    p = g.means @ T[:3, :3].T + T[:3, 3]
+    z = p[:, 2]
+    zc = z.clamp_min(near)
+    fx, fy, cx, cy = (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+    xn, yn = p[:, 0] / zc, p[:, 1] / zc
+    stretch = torch.sqrt(1.0 + xn * xn + yn * yn)
+    r = 3.5 * g.scales.max(dim=1).values * max(fx, fy) / zc * stretch + 2.0
+    u, v = fx * xn + cx, fy * yn + cy
+    keep = (z > near) & (u > -r) & (u < width - 1 + r) & (v > -r) & (v < height - 1 + r)
+    if bool(keep.all()):
+        return g
+    i = torch.nonzero(keep).reshape(-1)
+    return Gaussians(g.means[i], g.quats[i], g.scales[i], g.opacities[i], g.colors[i])
 
 
 def render_static_rgbd(
@@ -127,10 +162,13 @@ def render_static_rgbd(
             T_cam_world=torch.as_tensor(np.asarray(T_cam_world, np.float64), dtype=torch.float32, device=device),
             width=int(width), height=int(height),
         )
-        out = render_rgbd(scene["gaussians"], cam, backend=backend)
+        g = visible_subset(scene["gaussians"], np.asarray(K, np.float64), T_cam_world, int(width), int(height))
+        out = render_rgbd(g, cam, backend=backend)
         rgb, alpha = out.rgb, out.alpha
         if scene["cubemap"] is not None:
-            rgb = rgb + (1.0 - alpha)[..., None] * sky_colours(scene["cubemap"], K, T_cam_world, width, height)
+            # pixels the map covers show < 1/1024 of sky (under a PNG step): skip their lookup
+            see_sky = alpha < 1.0 - SKY_SKIP
+            rgb = rgb + (1.0 - alpha)[..., None] * sky_colours(scene["cubemap"], K, T_cam_world, width, height, see_sky)
         depth = torch.where(alpha >= alpha_threshold, out.depth, torch.full_like(out.depth, float("inf")))
         rgb = rgb.clamp(0.0, 1.0)
     return (rgb.cpu().numpy().astype(np.float32), depth.cpu().numpy().astype(np.float32),

@@ -57,3 +57,31 @@ def test_dynamic_nodes_only_with_dynamic(tmp_path):
     assert rgb[c].min() > 0.9
     _, d_dyn5, _ = render_static_rgbd(m, K, T, W, H, backend="cpu", with_dynamic_frame=5)
     assert d_dyn5[c] == pytest.approx(10.0, abs=0.3)
+
+
+def test_frustum_cull_and_partial_sky_change_nothing(tiny_map):
+    """The fast path (cull + sky only where visible) equals a plain render with the full sky."""
+    import torch
+
+    from gsmap.anchors import render as R
+    from gsmap.render import Camera, render_rgbd
+
+    m = load_map(tiny_map)
+    for T_world_cam in (make_T(np.eye(3), [0.0, 0.0, 5.0]), make_T(np.eye(3), [2.0, -1.0, 20.0])):
+        T = invert_T(T_world_cam)
+        rgb, depth, alpha = render_static_rgbd(m, K, T, W, H, backend="cpu")
+        scene = R._scene_tensors(m, None, torch.device("cpu"))
+        assert len(R.visible_subset(scene["gaussians"], K, T, W, H)) < len(scene["gaussians"])
+        cam = Camera(torch.tensor(K, dtype=torch.float32), torch.tensor(T, dtype=torch.float32), W, H)
+        full = render_rgbd(scene["gaussians"], cam, backend="cpu")
+        sky = R.sky_colours(scene["cubemap"], K, T, W, H)
+        from gsmap.scene.sky import pixel_directions, sample_cubemap
+
+        R_wc = torch.tensor(T_world_cam[:3, :3], dtype=torch.float32)
+        trainer_sky = sample_cubemap(scene["cubemap"], pixel_directions(torch.tensor(K), R_wc, W, H)).reshape(H, W, 3)
+        assert torch.allclose(sky, trainer_sky.clamp(0, 1), atol=1e-5)
+        ref_rgb = (full.rgb + (1 - full.alpha)[..., None] * sky).clamp(0, 1).numpy()
+        assert np.allclose(rgb, ref_rgb, atol=R.SKY_SKIP + 1e-5)
+        assert np.allclose(alpha, full.alpha.numpy(), atol=1e-5)
+        ok = np.isfinite(depth)
+        assert np.allclose(depth[ok], full.depth.numpy()[ok], rtol=1e-4)
