@@ -23,6 +23,17 @@ log = logging.getLogger("gsmap.synth")
 _NO_HIT = np.uint32(0xFFFFFFFF)
 
 
+def _rotate(d: np.ndarray, R: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """out[:] = d @ R.T for d [N,3] (three fused multiply-adds per row: several
+    times faster than an OpenBLAS call on 3-wide rows, and no BLAS threads)."""
+    R = R.astype(F32)
+    for k in range(3):
+        np.multiply(d[:, 0], R[k, 0], out=out[:, k])
+        out[:, k] += d[:, 1] * R[k, 1]
+        out[:, k] += d[:, 2] * R[k, 2]
+    return out
+
+
 def _scene(mesh: Mesh) -> o3d.t.geometry.RaycastingScene | None:
     if len(mesh) == 0:
         return None
@@ -156,7 +167,7 @@ def _shade(caster: Caster, h: Hits, idx: np.ndarray, origin: np.ndarray, dirs: n
     flip = np.einsum("ij,ij->i", n, d) > 0
     n[flip] *= -1
     sun = lay.sun.astype(F32)
-    lam = np.maximum(n @ sun, 0.0)
+    lam = np.maximum(n[:, 0] * sun[0] + n[:, 1] * sun[1] + n[:, 2] * sun[2], 0.0)
     if shadows:
         lit = np.nonzero(lam > 0)[0]
         rays = np.empty((len(lit), 6), F32)
@@ -236,7 +247,8 @@ def _needs_supersampling(col: np.ndarray, h: Hits, mat_key: np.ndarray, dirs: np
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             t_pred = t[sa] * np.einsum("ijk,ijk->ij", na, r[sa]) / np.einsum("ijk,ijk->ij", na, r[sb])
             jump = ~(np.abs(t_pred - t[sb]) <= 0.01 * t[sb])
-        step = np.abs(c[sa] - c[sb]).max(-1) > EDGE_CONTRAST
+        dc = np.abs(c[sa] - c[sb])
+        step = (dc[..., 0] > EDGE_CONTRAST) | (dc[..., 1] > EDGE_CONTRAST) | (dc[..., 2] > EDGE_CONTRAST)
         both = np.isfinite(t[sa]) & np.isfinite(t[sb])       # sky next to sky is no edge; sky next to a hit is (key)
         e = (key[sa] != key[sb]) | ((crease | jump) & both) | step
         edge[sa] |= e
@@ -261,13 +273,14 @@ def render_camera(caster: Caster, actors: ActorScene, T_G_cam: np.ndarray, K: np
     pix_angle = 1.0 / float(K[0, 0])
 
     def rays_of(idx):
-        r = np.empty((len(idx), 6), F32)
+        d = d_cam[idx]
+        r = np.empty((len(d), 6), F32)
         r[:, :3] = c
-        np.matmul(d_cam[idx], R.T, out=r[:, 3:])
+        _rotate(d, R, r[:, 3:])
         return r
 
     if adaptive and n > 1:
-        ctr = np.arange(n_sub, n_sub + hw)
+        ctr = slice(n_sub, n_sub + hw)
         col_c, h = _colour(caster, actors, rays_of(ctr), norm[ctr], pix_angle, shadows)
         fin = np.isfinite(h.t)
         key = np.full(hw, -1, np.int64)
@@ -275,7 +288,7 @@ def render_camera(caster: Caster, actors: ActorScene, T_G_cam: np.ndarray, K: np
         if len(k):
             mat, rows, _, inst = caster.attributes(h, k, actors)
             key[k] = (rows.astype(np.int64) * 64 + mat) * 65536 + inst + 1
-        edge = np.nonzero(_needs_supersampling(col_c, h, key, d_cam[ctr] @ R.T, width, height))[0]
+        edge = np.nonzero(_needs_supersampling(col_c, h, key, rays_of(ctr)[:, 3:], width, height))[0]
         log.debug("supersampled %.0f%% of the pixels", 100.0 * len(edge) / hw)
         rgb = col_c
         if len(edge):
@@ -285,8 +298,7 @@ def render_camera(caster: Caster, actors: ActorScene, T_G_cam: np.ndarray, K: np
             rgb[edge] = col_s.reshape(n * n, len(edge), 3).mean(0)
         rgb = rgb.reshape(height, width, 3)
     else:
-        all_idx = np.arange(n_sub + hw)
-        col, h_all = _colour(caster, actors, rays_of(all_idx), norm, pix_angle, shadows)
+        col, h_all = _colour(caster, actors, rays_of(slice(None)), norm, pix_angle, shadows)
         rgb = col[:n_sub].reshape(n * n, height, width, 3).mean(0)
         h = Hits(h_all.t[n_sub:], h_all.mesh_id[n_sub:], h_all.prim[n_sub:], h_all.uv[n_sub:], h_all.normal[n_sub:])
     depth = h.t.reshape(height, width).astype(F32)
@@ -319,7 +331,7 @@ def render_lidar(caster: Caster, actors: ActorScene, T_G_velo: np.ndarray, dirs_
     R, c = T_G_velo[:3, :3], T_G_velo[:3, 3]
     rays = np.empty((len(dirs_velo), 6), F32)
     rays[:, :3] = c
-    rays[:, 3:] = dirs_velo @ R.T
+    _rotate(dirs_velo.astype(F32), R, rays[:, 3:])
     dirs = rays[:, 3:]
     h = caster.cast(rays, actors)
     keep = np.nonzero((h.t < max_range) & (h.t > 0.5))[0]
@@ -327,7 +339,7 @@ def render_lidar(caster: Caster, actors: ActorScene, T_G_velo: np.ndarray, dirs_
     mat, rows, tex, inst = caster.attributes(h, keep, actors)
     fp = (h.t[keep] * 0.003).astype(F32)
     alb = albedo(mat, rows, caster.params, tex, pos, fp, caster.layout)
-    lum = alb @ np.array([0.3, 0.59, 0.11], F32)
+    lum = 0.3 * alb[:, 0] + 0.59 * alb[:, 1] + 0.11 * alb[:, 2]
     refl = np.clip(0.05 + 0.85 * lum ** 0.8 * np.exp(-h.t[keep] / 150.0), 0.0, 1.0)
     p_velo = dirs_velo[keep] * h.t[keep, None]
     pts = np.concatenate([p_velo, refl[:, None]], 1).astype(F32)

@@ -341,7 +341,8 @@ def sky(dirs: np.ndarray, sun: np.ndarray, seed: int, fp_angle: float) -> np.nda
     horizon = np.array([0.80, 0.85, 0.90], F32)
     zenith = np.array([0.30, 0.50, 0.82], F32)
     rgb = horizon * (1 - t[:, None]) + zenith * t[:, None]
-    cos_sun = np.clip(dirs @ sun.astype(F32), -1.0, 1.0)
+    s = sun.astype(F32)
+    cos_sun = np.clip(dirs[:, 0] * s[0] + dirs[:, 1] * s[1] + dirs[:, 2] * s[2], -1.0, 1.0)
     rgb = rgb + (0.35 * np.exp((cos_sun - 1.0) * 40.0))[:, None] * np.array([1.0, 0.95, 0.8], F32)
     up = dz > 0.005
     k = np.nonzero(up)[0]
