@@ -80,10 +80,21 @@ def exp_neg(p):
 # --------------------------------------------------------------------------- projection
 
 
+@njit(inline="always")
+def _quat_rot(qw, qx, qy, qz):
+    qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    w, x, y, z = qw / qn, qx / qn, qy / qn, qz / qn
+    return (w, x, y, z, qn,
+            1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 @njit(parallel=True, **_OPTS)
 def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, near, far, antialiased,
                    xy, conic, opac, depth, radii):
-    """EWA projection of all N Gaussians (float32).  radii[i] = 0 marks culled ones."""
+    """EWA projection of all N Gaussians (float64 inside, float32 out).  radii[i] = 0
+    marks culled ones.  Rcw [3,3], tcw [3] float64."""
     n = means.shape[0]
     # gsplat's principal point is ours + 0.5
     tanx = 0.5 * W / fx
@@ -93,7 +104,7 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
     lyp = (H - (cy + 0.5)) / fy + 0.3 * tany
     lyn = (cy + 0.5) / fy + 0.3 * tany
     for i in prange(n):
-        mx, my, mz = means[i, 0], means[i, 1], means[i, 2]
+        mx, my, mz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
         x = Rcw[0, 0] * mx + Rcw[0, 1] * my + Rcw[0, 2] * mz + tcw[0]
         y = Rcw[1, 0] * mx + Rcw[1, 1] * my + Rcw[1, 2] * mz + tcw[1]
         z = Rcw[2, 0] * mx + Rcw[2, 1] * my + Rcw[2, 2] * mz + tcw[2]
@@ -102,24 +113,12 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         radii[i, 1] = 0
         if not (z >= near and z <= far):
             continue
-        qw, qx, qy, qz = quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3]
-        qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        qw /= qn
-        qx /= qn
-        qy /= qn
-        qz /= qn
-        sx, sy, sz = scales[i, 0], scales[i, 1], scales[i, 2]
-        # M = Rq * S (columns scaled)
-        m00 = (1 - 2 * (qy * qy + qz * qz)) * sx
-        m01 = 2 * (qx * qy - qw * qz) * sy
-        m02 = 2 * (qx * qz + qw * qy) * sz
-        m10 = 2 * (qx * qy + qw * qz) * sx
-        m11 = (1 - 2 * (qx * qx + qz * qz)) * sy
-        m12 = 2 * (qy * qz - qw * qx) * sz
-        m20 = 2 * (qx * qz - qw * qy) * sx
-        m21 = 2 * (qy * qz + qw * qx) * sy
-        m22 = (1 - 2 * (qx * qx + qy * qy)) * sz
-        # W = Rcw @ M, rows w0 w1 w2
+        _, _, _, _, _, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
+            np.float64(quats[i, 0]), np.float64(quats[i, 1]), np.float64(quats[i, 2]), np.float64(quats[i, 3]))
+        sx, sy, sz = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
+        m00, m01, m02 = q00 * sx, q01 * sy, q02 * sz
+        m10, m11, m12 = q10 * sx, q11 * sy, q12 * sz
+        m20, m21, m22 = q20 * sx, q21 * sy, q22 * sz
         w00 = Rcw[0, 0] * m00 + Rcw[0, 1] * m10 + Rcw[0, 2] * m20
         w01 = Rcw[0, 0] * m01 + Rcw[0, 1] * m11 + Rcw[0, 2] * m21
         w02 = Rcw[0, 0] * m02 + Rcw[0, 1] * m12 + Rcw[0, 2] * m22
@@ -151,12 +150,12 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         det = c00 * c11 - c01 * c01
         if not det > 0:
             continue
-        o = opac_in[i]
+        o = np.float64(opac_in[i])
         if antialiased:
             o = o * math.sqrt(max(0.0, det_orig / det))
-        if o < ALPHA_THR:
+        if o < 1.0 / 255.0:
             continue
-        ext = min(3.33, math.sqrt(2.0 * math.log(o / ALPHA_THR)))
+        ext = min(3.33, math.sqrt(2.0 * math.log(o * 255.0)))
         rx = math.ceil(ext * math.sqrt(c00))
         ry = math.ceil(ext * math.sqrt(c11))
         if rx <= 0 and ry <= 0:
@@ -173,6 +172,162 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         opac[i] = o
         radii[i, 0] = np.int32(rx)
         radii[i, 1] = np.int32(ry)
+
+
+@njit(parallel=True, **_OPTS)
+def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, antialiased,
+                v_xy, v_conic, v_opac, v_z, g_means, g_quats, g_scales, g_opac, g_Rt):
+    """VJP of the projection of the given (visible) Gaussians, float64 inside.
+    Writes g_means [n,3], g_quats [n,4], g_scales [n,3], g_opac [n] and per-Gaussian
+    pose contributions g_Rt [n,12] (dL/dR row-major, then dL/dt), to be summed."""
+    n = means.shape[0]
+    nch = 64
+    scratch = np.empty((nch, 48))
+    tanx = 0.5 * W / fx
+    tany = 0.5 * H / fy
+    lxp = (W - (cx + 0.5)) / fx + 0.3 * tanx
+    lxn = (cx + 0.5) / fx + 0.3 * tanx
+    lyp = (H - (cy + 0.5)) / fy + 0.3 * tany
+    lyn = (cy + 0.5) / fy + 0.3 * tany
+    for ch in prange(nch):
+      scr = scratch[ch]
+      for i in range(ch * n // nch, (ch + 1) * n // nch):
+          mu0, mu1, mu2 = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
+          x = Rcw[0, 0] * mu0 + Rcw[0, 1] * mu1 + Rcw[0, 2] * mu2 + tcw[0]
+          y = Rcw[1, 0] * mu0 + Rcw[1, 1] * mu1 + Rcw[1, 2] * mu2 + tcw[1]
+          z = Rcw[2, 0] * mu0 + Rcw[2, 1] * mu1 + Rcw[2, 2] * mu2 + tcw[2]
+          qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
+              np.float64(quats[i, 0]), np.float64(quats[i, 1]), np.float64(quats[i, 2]), np.float64(quats[i, 3]))
+          s0, s1, s2 = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
+          M = scr[0:9]
+          Wm = scr[9:18]
+          vW = scr[18:27]
+          vM = scr[27:36]
+          a = scr[36:39]
+          b = scr[39:42]
+          va = scr[42:45]
+          vb = scr[45:48]
+          M[3 * (0) + (0)], M[3 * (0) + (1)], M[3 * (0) + (2)] = q00 * s0, q01 * s1, q02 * s2
+          M[3 * (1) + (0)], M[3 * (1) + (1)], M[3 * (1) + (2)] = q10 * s0, q11 * s1, q12 * s2
+          M[3 * (2) + (0)], M[3 * (2) + (1)], M[3 * (2) + (2)] = q20 * s0, q21 * s1, q22 * s2
+          for r in range(3):
+              for k in range(3):
+                  Wm[3 * (r) + (k)] = Rcw[r, 0] * M[3 * (0) + (k)] + Rcw[r, 1] * M[3 * (1) + (k)] + Rcw[r, 2] * M[3 * (2) + (k)]
+          rz = 1.0 / z
+          ux = x * rz
+          uy = y * rz
+          clx = ux < -lxn or ux > lxp
+          cly = uy < -lyn or uy > lyp
+          tx = z * min(lxp, max(-lxn, ux))
+          ty = z * min(lyp, max(-lyn, uy))
+          j00 = fx * rz
+          j02 = -fx * tx * rz * rz
+          j11 = fy * rz
+          j12 = -fy * ty * rz * rz
+          for k in range(3):
+              a[k] = j00 * Wm[3 * (0) + (k)] + j02 * Wm[3 * (2) + (k)]
+              b[k] = j11 * Wm[3 * (1) + (k)] + j12 * Wm[3 * (2) + (k)]
+          c00 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
+          c01 = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+          c11 = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
+          c00b = c00 + 0.3
+          c11b = c11 + 0.3
+          det = c00b * c11b - c01 * c01
+          X00, X01, X11 = c11b / det, -c01 / det, c00b / det
+          o = np.float64(opac_in[i])
+          vo = np.float64(v_opac[i])
+          # conic = inv(cov2d_blur): dL/dCov = -X G X, G symmetric with G01 = vB / 2
+          G00 = np.float64(v_conic[i, 0])
+          G01 = 0.5 * np.float64(v_conic[i, 1])
+          G11 = np.float64(v_conic[i, 2])
+          # P = G X
+          P00 = G00 * X00 + G01 * X01
+          P01 = G00 * X01 + G01 * X11
+          P10 = G01 * X00 + G11 * X01
+          P11 = G01 * X01 + G11 * X11
+          vc00 = -(X00 * P00 + X01 * P10)
+          vc01 = -(X00 * P01 + X01 * P11) * 2.0  # c01 fills both off-diagonals
+          vc11 = -(X01 * P01 + X11 * P11)
+          if antialiased:
+              det_orig = c00 * c11 - c01 * c01
+              ratio = det_orig / det
+              if ratio > 0:
+                  comp = math.sqrt(ratio)
+                  g_opac[i] = vo * comp
+                  vcomp = vo * o
+                  vr = vcomp * 0.5 / comp
+                  inv_det2 = 1.0 / (det * det)
+                  vc00 += vr * (c11 * det - det_orig * c11b) * inv_det2
+                  vc11 += vr * (c00 * det - det_orig * c00b) * inv_det2
+                  vc01 += vr * (-2.0 * c01 * (det - det_orig)) * inv_det2
+              else:
+                  g_opac[i] = 0.0
+          else:
+              g_opac[i] = vo
+          for k in range(3):
+              va[k] = 2.0 * vc00 * a[k] + vc01 * b[k]
+              vb[k] = 2.0 * vc11 * b[k] + vc01 * a[k]
+          vj00 = va[0] * Wm[3 * (0) + (0)] + va[1] * Wm[3 * (0) + (1)] + va[2] * Wm[3 * (0) + (2)]
+          vj02 = va[0] * Wm[3 * (2) + (0)] + va[1] * Wm[3 * (2) + (1)] + va[2] * Wm[3 * (2) + (2)]
+          vj11 = vb[0] * Wm[3 * (1) + (0)] + vb[1] * Wm[3 * (1) + (1)] + vb[2] * Wm[3 * (1) + (2)]
+          vj12 = vb[0] * Wm[3 * (2) + (0)] + vb[1] * Wm[3 * (2) + (1)] + vb[2] * Wm[3 * (2) + (2)]
+          for k in range(3):
+              vW[3 * (0) + (k)] = j00 * va[k]
+              vW[3 * (1) + (k)] = j11 * vb[k]
+              vW[3 * (2) + (k)] = j02 * va[k] + j12 * vb[k]
+          # J -> (x, y, z)
+          vx = 0.0
+          vy = 0.0
+          vz = -fx * rz * rz * vj00 - fy * rz * rz * vj11
+          if clx:
+              vz += fx * (tx * rz) * rz * rz * vj02  # tx = z L: J02 = -fx L / z
+          else:
+              vx += -fx * rz * rz * vj02
+              vz += 2.0 * fx * x * rz * rz * rz * vj02
+          if cly:
+              vz += fy * (ty * rz) * rz * rz * vj12
+          else:
+              vy += -fy * rz * rz * vj12
+              vz += 2.0 * fy * y * rz * rz * rz * vj12
+          # means2d and the depth channel
+          vu = np.float64(v_xy[i, 0])
+          vv = np.float64(v_xy[i, 1])
+          vx += fx * rz * vu
+          vy += fy * rz * vv
+          vz += -fx * x * rz * rz * vu - fy * y * rz * rz * vv + np.float64(v_z[i])
+          # p = R mu + t
+          for c in range(3):
+              g_means[i, c] = Rcw[0, c] * vx + Rcw[1, c] * vy + Rcw[2, c] * vz
+          vp = (vx, vy, vz)
+          mu = (mu0, mu1, mu2)
+          # W = R M: dR += vW M^T, dM = R^T vW
+          for r in range(3):
+              for c in range(3):
+                  g_Rt[i, 3 * r + c] = vp[r] * mu[c] + vW[3 * (r) + (0)] * M[3 * (c) + (0)] + vW[3 * (r) + (1)] * M[3 * (c) + (1)] + vW[3 * (r) + (2)] * M[3 * (c) + (2)]
+              g_Rt[i, 9 + r] = vp[r]
+          for r in range(3):
+              for k in range(3):
+                  vM[3 * (r) + (k)] = Rcw[0, r] * vW[3 * (0) + (k)] + Rcw[1, r] * vW[3 * (1) + (k)] + Rcw[2, r] * vW[3 * (2) + (k)]
+          # M = Rq diag(s)
+          g_scales[i, 0] = vM[3 * (0) + (0)] * q00 + vM[3 * (1) + (0)] * q10 + vM[3 * (2) + (0)] * q20
+          g_scales[i, 1] = vM[3 * (0) + (1)] * q01 + vM[3 * (1) + (1)] * q11 + vM[3 * (2) + (1)] * q21
+          g_scales[i, 2] = vM[3 * (0) + (2)] * q02 + vM[3 * (1) + (2)] * q12 + vM[3 * (2) + (2)] * q22
+          G_00, G_01, G_02 = vM[3 * (0) + (0)] * s0, vM[3 * (0) + (1)] * s1, vM[3 * (0) + (2)] * s2
+          G_10, G_11, G_12 = vM[3 * (1) + (0)] * s0, vM[3 * (1) + (1)] * s1, vM[3 * (1) + (2)] * s2
+          G_20, G_21, G_22 = vM[3 * (2) + (0)] * s0, vM[3 * (2) + (1)] * s1, vM[3 * (2) + (2)] * s2
+          w, xq, yq, zq = qw, qx, qy, qz
+          vqw = 2.0 * (-zq * G_01 + yq * G_02 + zq * G_10 - xq * G_12 - yq * G_20 + xq * G_21)
+          vqx = 2.0 * (yq * G_01 + zq * G_02 + yq * G_10 - 2.0 * xq * G_11 - w * G_12 + zq * G_20 + w * G_21
+                       - 2.0 * xq * G_22)
+          vqy = 2.0 * (-2.0 * yq * G_00 + xq * G_01 + w * G_02 + xq * G_10 + zq * G_12 - w * G_20 + zq * G_21
+                       - 2.0 * yq * G_22)
+          vqz = 2.0 * (-2.0 * zq * G_00 - w * G_01 + xq * G_02 + w * G_10 - 2.0 * zq * G_11 + yq * G_12
+                       + xq * G_20 + yq * G_21)
+          dot = w * vqw + xq * vqx + yq * vqy + zq * vqz
+          g_quats[i, 0] = (vqw - w * dot) / qn
+          g_quats[i, 1] = (vqx - xq * dot) / qn
+          g_quats[i, 2] = (vqy - yq * dot) / qn
+          g_quats[i, 3] = (vqz - zq * dot) / qn
 
 
 # --------------------------------------------------------------------------- binning
@@ -269,16 +424,18 @@ def bin_gaussians(order, rects, ntx, ntiles, nchunks):
                 base = ty * ntx
                 for tx in range(x0, x1):
                     p = cnt[c, base + tx]
-                    ids[p] = g
+                    ids[p] = j  # depth rank: packed data is stored in depth order
                     cnt[c, base + tx] = p + 1
     return tile_start, ids
 
 
 @njit(parallel=True, **_OPTS)
-def pack_gaussians(xy, conic, opac, feat, pack):
-    """Fill the packed per-Gaussian rows (see module doc)."""
+def pack_gaussians(xy, conic, opac, feat, order, pack):
+    """Fill the packed per-Gaussian rows (see module doc) in depth order: row j holds
+    Gaussian order[j], so tile lists walk the array forwards."""
     n = xy.shape[0]
-    for i in prange(n):
+    for j in prange(n):
+        i = order[j]
         A = np.float32(conic[i, 0])
         B = np.float32(conic[i, 1])
         C = np.float32(conic[i, 2])
@@ -288,40 +445,51 @@ def pack_gaussians(xy, conic, opac, feat, pack):
         if o >= ALPHA_THR:
             q = np.float32(2.0 * math.log(o / ALPHA_THR))
             q = q * np.float32(1.001) + np.float32(0.05)  # margin: superset of alpha >= 1/255
-        pack[i, 0] = xy[i, 0]
-        pack[i, 1] = xy[i, 1]
-        pack[i, 2] = A
-        pack[i, 3] = B
-        pack[i, 4] = C
-        pack[i, 5] = o
-        pack[i, 6] = q
+        pack[j, 0] = xy[i, 0]
+        pack[j, 1] = xy[i, 1]
+        pack[j, 2] = A
+        pack[j, 3] = B
+        pack[j, 4] = C
+        pack[j, 5] = o
+        pack[j, 6] = q
         if A > 0 and detc > 0:
-            pack[i, 7] = ONE / A
-            pack[i, 8] = detc
+            pack[j, 7] = ONE / A
+            pack[j, 8] = detc
         else:  # degenerate: no span pruning
-            pack[i, 7] = ZERO
-            pack[i, 8] = ZERO
-        pack[i, 9] = feat[i, 0]
-        pack[i, 10] = feat[i, 1]
-        pack[i, 11] = feat[i, 2]
-        pack[i, 12] = feat[i, 3]
-        pack[i, 13] = ZERO
-        pack[i, 14] = ZERO
-        pack[i, 15] = ZERO
+            pack[j, 7] = ZERO
+            pack[j, 8] = ZERO
+        pack[j, 9] = feat[i, 0]
+        pack[j, 10] = feat[i, 1]
+        pack[j, 11] = feat[i, 2]
+        pack[j, 12] = feat[i, 3]
+        pack[j, 13] = ZERO
+        pack[j, 14] = ZERO
+        pack[j, 15] = ZERO
 
 
 # --------------------------------------------------------------------------- compositing
 
 
 @njit(inline="always")
-def _rows(pk, y0, y1):
+def _floor(x):
+    """floor of a float32 as int64 (inlined; math.floor calls a helper)."""
+    i = np.int64(x)
+    return i - 1 if np.float32(i) > x else i
+
+
+@njit(inline="always")
+def _ceil(x):
+    i = np.int64(x)
+    return i + 1 if np.float32(i) < x else i
+
+
+@njit(inline="always")
+def _rows(my, q, A, invA, detc, y0, y1):
     """Row range [r0, r1] of the Gaussian's ellipse, clipped to [y0, y1)."""
-    my = pk[1]
-    invA = pk[7]
     if invA > 0:
-        ry = math.sqrt(pk[6] * pk[2] / pk[8])  # sqrt(q * cov_yy), cov_yy = A / detc
-        r0 = max(y0, math.ceil(my - ry))
-        r1 = min(y1 - 1, math.floor(my + ry))
+        ry = math.sqrt(q * A / detc)  # sqrt(q * cov_yy), cov_yy = A / detc
+        r0 = max(y0, _ceil(my - ry))
+        r1 = min(y1 - 1, _floor(my + ry))
     else:
         r0 = y0
         r1 = y1 - 1
@@ -329,19 +497,16 @@ def _rows(pk, y0, y1):
 
 
 @njit(inline="always")
-def _span(pk, dy, x0, x1):
-    """Pixel span [c0, c1] of the ellipse in a row at offset dy (= my - py)."""
-    invA = pk[7]
+def _span_empty(mx, B, q, A, invA, detc, dy, x0, x1):
+    """True when the ellipse misses the row at offset dy (= my - py) inside [x0, x1)."""
     if invA > 0:
-        disc = pk[6] * pk[2] - pk[8] * dy * dy
+        disc = q * A - detc * dy * dy
         if disc < 0:
-            return 1, 0
+            return True
         hw = math.sqrt(disc) * invA
-        cen = pk[0] + pk[3] * dy * invA
-        c0 = max(x0, math.ceil(cen - hw))
-        c1 = min(x1 - 1, math.floor(cen + hw))
-        return c0, c1
-    return x0, x1 - 1
+        cen = mx + B * dy * invA
+        return _ceil(cen - hw) > min(x1 - 1, _floor(cen + hw)) or _floor(cen + hw) < x0
+    return False
 
 
 def make_schedule(tile_cost, nworkers):
@@ -360,6 +525,7 @@ def make_schedule(tile_cost, nworkers):
     return sched, wstart
 
 
+
 @njit(parallel=True, **_OPTS)
 def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, tile_evals):
     """Front-to-back compositing of 4 channels (rgb + z) per 16x16 tile.
@@ -368,20 +534,31 @@ def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, out_feat, out_T,
     ids) of the last Gaussian composited at the pixel, -1 if none."""
     nw = wstart.shape[0] - 1
     for w in prange(nw):
-        st = np.empty((7, TS, TS), np.float32)
+        st = np.empty(NPF * TS * TS + TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
             tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st)
 
 
+# Scratch of one tile: flat float32 planes of 256 lanes (row-major 16x16) and the 16
+# pixel x coordinates.  A single flat array indexed with unsigned offsets lets LLVM see
+# that the planes are disjoint (no runtime alias checks, no negative-index wraparound)
+# and vectorise the 16-lane row loops; no array views are made in the hot loops (views
+# cost atomic reference counting).
+NPF = 6  # forward planes: T, last, acc r g b z
+F_T, F_L, F_R, F_G, F_B, F_Z = [np.uint64(256 * i) for i in range(6)]
+F_PX = np.uint64(256 * NPF)
+U16 = np.uint64(16)
+U0 = np.uint64(0)
+
+
 @njit(**_OPTS)
 def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st):
-    """One tile.  ``st`` [7,16,16] float32 scratch: planes T, last, acc r g b z, and the
-    pixel x coordinates (plane 6, row 0).  T < 0 marks a finished pixel (|T| is its
-    final transmittance); pixels outside the image start finished.  ``last`` holds the
-    index of the last composited Gaussian relative to the tile start (exact in float32).
-    Each Gaussian is applied to full 16-pixel rows (one branch-free SIMD pass per row)
-    of the rows its ellipse covers."""
+    """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
+    outside the image start finished.  ``last`` holds the index of the last composited
+    Gaussian relative to the tile start (exact in float32).  Each Gaussian is applied to
+    full 16-pixel rows (one branch-free SIMD pass per row) of the rows its ellipse covers;
+    the per-pixel tests are the exact ones."""
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
@@ -390,25 +567,24 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st
     y1 = min(y0 + TS, H)
     k0 = tile_start[t]
     for l in range(TS):
-        st[6, 0, l] = np.float32(x0 + l)
+        st[F_PX + np.uint64(l)] = np.float32(x0 + l)
     for r in range(TS):
         for l in range(TS):
+            p = np.uint64(r * TS + l)
             inside = (y0 + r < y1) and (x0 + l < x1)
-            st[0, r, l] = ONE if inside else -ONE
-            st[1, r, l] = -ONE
-            st[2, r, l] = ZERO
-            st[3, r, l] = ZERO
-            st[4, r, l] = ZERO
-            st[5, r, l] = ZERO
-    pxs = st[6, 0]
+            st[F_T + p] = ONE if inside else -ONE
+            st[F_L + p] = -ONE
+            st[F_R + p] = ZERO
+            st[F_G + p] = ZERO
+            st[F_B + p] = ZERO
+            st[F_Z + p] = ZERO
     nev = 0
     for k in range(k0, tile_start[t + 1]):
-        if (k - k0) % 8 == 0 and k > k0:  # whole tile finished?
-            alive = False
-            for r in range(TS):
-                for l in range(TS):
-                    alive |= st[0, r, l] > ZERO
-            if not alive:
+        if (k - k0) % 32 == 0 and k > k0:  # whole tile finished?
+            alive = ZERO
+            for p in range(TS * TS):
+                alive = max(alive, st[F_T + np.uint64(p)])
+            if not alive > ZERO:
                 break
         g = ids[k]
         mx = pack[g, 0]
@@ -417,120 +593,143 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st
         B = pack[g, 3]
         C = pack[g, 4]
         o = pack[g, 5]
+        q = pack[g, 6]
+        invA = pack[g, 7]
+        detc = pack[g, 8]
         cr = pack[g, 9]
         cg = pack[g, 10]
         cb = pack[g, 11]
         cz = pack[g, 12]
         kf = np.float32(k - k0)
-        r0, r1 = _rows(pack[g], y0, y1)
+        r0, r1 = _rows(my, q, A, invA, detc, y0, y1)
         for py in range(r0, r1 + 1):
             dy = my - np.float32(py)
-            c0, c1 = _span(pack[g], dy, x0, x1)
-            if c1 < c0:
+            if _span_empty(mx, B, q, A, invA, detc, dy, x0, x1):
                 continue
             nev += TS
             cdd = C * dy * dy
-            r = py - y0
-            Tr = st[0, r]
-            Lr = st[1, r]
-            a0 = st[2, r]
-            a1 = st[3, r]
-            a2 = st[4, r]
-            a3 = st[5, r]
-            for l in range(TS):
-                dx = mx - pxs[l]
+            rb = np.uint64((py - y0) * TS)
+            for lu in range(U16):
+                p = rb + lu
+                dx = mx - st[F_PX + lu]
                 power = HALF * (A * dx * dx + cdd) + B * dx * dy
                 a = min(ALPHA_MAX, o * exp_neg(power))
-                Tp = Tr[l]
+                Tp = st[F_T + p]
                 nT = Tp * (ONE - a)
                 valid = (power >= ZERO) & (a >= ALPHA_THR) & (Tp > ZERO)
                 cf = np.float32(valid & (nT > T_MIN))
                 sf = np.float32(valid & (nT <= T_MIN))
                 w = (a * Tp) * cf
-                a0[l] += w * cr
-                a1[l] += w * cg
-                a2[l] += w * cb
-                a3[l] += w * cz
+                st[F_R + p] += w * cr
+                st[F_G + p] += w * cg
+                st[F_B + p] += w * cb
+                st[F_Z + p] += w * cz
                 # composited: nT; stopped here: -Tp (finished); otherwise unchanged (exact)
-                Tr[l] = Tp * (ONE - cf - sf - sf) + cf * nT
-                Lr[l] = Lr[l] + cf * (kf - Lr[l])
+                st[F_T + p] = Tp * (ONE - cf - sf - sf) + cf * nT
+                Lp = st[F_L + p]
+                st[F_L + p] = Lp + cf * (kf - Lp)
     for py in range(y0, y1):
         for px in range(x0, x1):
-            r = py - y0
-            l = px - x0
-            out_feat[py, px, 0] = st[2, r, l]
-            out_feat[py, px, 1] = st[3, r, l]
-            out_feat[py, px, 2] = st[4, r, l]
-            out_feat[py, px, 3] = st[5, r, l]
-            out_T[py, px] = abs(st[0, r, l])
-            lf = st[1, r, l]
+            p = np.uint64((py - y0) * TS + (px - x0))
+            out_feat[py, px, 0] = st[F_R + p]
+            out_feat[py, px, 1] = st[F_G + p]
+            out_feat[py, px, 2] = st[F_B + p]
+            out_feat[py, px, 3] = st[F_Z + p]
+            out_T[py, px] = abs(st[F_T + p])
+            lf = st[F_L + p]
             out_last[py, px] = np.int32(k0 + np.int64(lf)) if lf >= ZERO else -1
     return nev
 
 
 @njit(parallel=True, **_OPTS)
 def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, n):
-    """Back-to-front gradient pass.  Returns per-Gaussian grads [n, NG] (see NG)."""
+    """Back-to-front gradient pass.  Returns per-Gaussian grads [n, NG] (see NG), in the
+    (depth-ordered) row order of ``pack``."""
     nw = wstart.shape[0] - 1
     buf = np.zeros((nw, n, NG), np.float32)
     for w in prange(nw):
-        T = np.empty(TS * TS, np.float32)
-        Tf = np.empty(TS * TS, np.float32)
-        S = np.empty((TS * TS, 4), np.float32)
-        vF = np.empty((TS * TS, 4), np.float32)
-        vA = np.empty(TS * TS, np.float32)
-        last = np.empty(TS * TS, np.int32)
-        bw = buf[w]
+        st = np.empty(NPB * TS * TS + TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha,
-                      T, Tf, S, vF, vA, last, bw)
-    out = buf[0]
-    for tt in range(1, nw):
-        b = buf[tt]
-        for i in prange(n):
-            for j in range(NG):
-                out[i, j] += b[i, j]
+            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, st, buf, w)
+    out = np.empty((n, NG), np.float32)
+    for i in prange(n):
+        for j in range(NG):
+            acc = buf[0, i, j]
+            for tt in range(1, nw):
+                acc += buf[tt, i, j]
+            out[i, j] = acc
     return out
 
 
-@njit(**_OPTS)
-def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, T, Tf, S, vF, vA, last, bw):
+NPB = 12  # backward planes: T (running), T final, last, S r g b z, dL/dfeat r g b z, dL/dalpha
+(B_T, B_TF, B_L, B_S0, B_S1, B_S2, B_S3, B_F0, B_F1, B_F2, B_F3, B_VA) = [np.uint64(256 * i) for i in range(12)]
+B_PX = np.uint64(256 * NPB)
+
+
+@njit(fastmath={"reassoc", "nsz"}, **_OPTS)
+def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, st, buf, w):
+    """One tile, back to front (see the scratch layout above): the transmittance in
+    front of each Gaussian is recovered by division, S accumulates the colour behind it.
+    The per-Gaussian sums over pixels are reassociated (vector reductions)."""
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
     y0 = ty * TS
     x1 = min(x0 + TS, W)
     y1 = min(y0 + TS, H)
-    S[:] = ZERO
-    last[:] = -1
+    k0 = tile_start[t]
     kmax = -1
-    for py in range(y0, y1):
-        for px in range(x0, x1):
-            p = (py - y0) * TS + (px - x0)
-            T[p] = out_T[py, px]
-            Tf[p] = out_T[py, px]
-            last[p] = out_last[py, px]
-            kmax = max(kmax, out_last[py, px])
-            vF[p, 0] = v_feat[py, px, 0]
-            vF[p, 1] = v_feat[py, px, 1]
-            vF[p, 2] = v_feat[py, px, 2]
-            vF[p, 3] = v_feat[py, px, 3]
-            vA[p] = v_alpha[py, px]
+    for l in range(TS):
+        st[B_PX + np.uint64(l)] = np.float32(x0 + l)
+    for r in range(TS):
+        for l in range(TS):
+            p = np.uint64(r * TS + l)
+            inside = (y0 + r < y1) and (x0 + l < x1)
+            if inside:
+                py = y0 + r
+                px = x0 + l
+                Tf = out_T[py, px]
+                lk = out_last[py, px]
+                st[B_T + p] = Tf
+                st[B_TF + p] = Tf
+                st[B_L + p] = np.float32(lk - k0) if lk >= 0 else -ONE
+                kmax = max(kmax, lk)
+                st[B_F0 + p] = v_feat[py, px, 0]
+                st[B_F1 + p] = v_feat[py, px, 1]
+                st[B_F2 + p] = v_feat[py, px, 2]
+                st[B_F3 + p] = v_feat[py, px, 3]
+                st[B_VA + p] = v_alpha[py, px]
+            else:
+                st[B_T + p] = ONE
+                st[B_TF + p] = ONE
+                st[B_L + p] = -ONE
+                st[B_F0 + p] = ZERO
+                st[B_F1 + p] = ZERO
+                st[B_F2 + p] = ZERO
+                st[B_F3 + p] = ZERO
+                st[B_VA + p] = ZERO
+            st[B_S0 + p] = ZERO
+            st[B_S1 + p] = ZERO
+            st[B_S2 + p] = ZERO
+            st[B_S3 + p] = ZERO
     if kmax < 0:
         return
-    for k in range(kmax, tile_start[t] - 1, -1):
+    for k in range(kmax, k0 - 1, -1):
         g = ids[k]
-        pk = pack[g]
-        mx = pk[0]
-        my = pk[1]
-        A = pk[2]
-        B = pk[3]
-        C = pk[4]
-        o = pk[5]
-        cr = pk[9]
-        cg = pk[10]
-        cb = pk[11]
-        cz = pk[12]
+        mx = pack[g, 0]
+        my = pack[g, 1]
+        A = pack[g, 2]
+        B = pack[g, 3]
+        C = pack[g, 4]
+        o = pack[g, 5]
+        q = pack[g, 6]
+        invA = pack[g, 7]
+        detc = pack[g, 8]
+        cr = pack[g, 9]
+        cg = pack[g, 10]
+        cb = pack[g, 11]
+        cz = pack[g, 12]
+        kf = np.float32(k - k0)
         gmx = ZERO
         gmy = ZERO
         gA = ZERO
@@ -543,67 +742,71 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_al
         gz = ZERO
         amx = ZERO
         amy = ZERO
+        r0, r1 = _rows(my, q, A, invA, detc, y0, y1)
         hit = False
-        r0, r1 = _rows(pk, y0, y1)
         for py in range(r0, r1 + 1):
             dy = my - np.float32(py)
-            c0, c1 = _span(pk, dy, x0, x1)
-            rowb = (py - y0) * TS - x0
-            for px in range(c0, c1 + 1):
-                p = rowb + px
-                if k > last[p]:
-                    continue
-                dx = mx - np.float32(px)
-                power = HALF * (A * dx * dx + C * dy * dy) + B * dx * dy
-                if power < ZERO:
-                    continue
-                vis = math.exp(-power)
-                a = min(ALPHA_MAX, o * vis)
-                if a < ALPHA_THR:
-                    continue
-                hit = True
+            if _span_empty(mx, B, q, A, invA, detc, dy, x0, x1):
+                continue
+            hit = True
+            cdd = C * dy * dy
+            hdy2 = HALF * dy * dy
+            rb = np.uint64((py - y0) * TS)
+            for lu in range(U16):
+                p = rb + lu
+                dx = mx - st[B_PX + lu]
+                power = HALF * (A * dx * dx + cdd) + B * dx * dy
+                vis = exp_neg(power)
+                araw = o * vis
+                a = min(ALPHA_MAX, araw)
+                vf = np.float32((kf <= st[B_L + p]) & (power >= ZERO) & (a >= ALPHA_THR))
                 ra = ONE / (ONE - a)
-                Tp = T[p] * ra
-                T[p] = Tp
-                w = a * Tp
-                f0 = vF[p, 0]
-                f1 = vF[p, 1]
-                f2 = vF[p, 2]
-                f3 = vF[p, 3]
-                gr += w * f0
-                gg += w * f1
-                gb += w * f2
-                gz += w * f3
-                va = ((cr * Tp - S[p, 0] * ra) * f0 + (cg * Tp - S[p, 1] * ra) * f1
-                      + (cb * Tp - S[p, 2] * ra) * f2 + (cz * Tp - S[p, 3] * ra) * f3
-                      + Tf[p] * ra * vA[p])
-                S[p, 0] += w * cr
-                S[p, 1] += w * cg
-                S[p, 2] += w * cb
-                S[p, 3] += w * cz
-                if o * vis <= ALPHA_MAX:
-                    vs = -a * va
-                    go += vis * va
-                    gA += HALF * dx * dx * vs
-                    gB += dx * dy * vs
-                    gC += HALF * dy * dy * vs
-                    vmx = (A * dx + B * dy) * vs
-                    vmy = (B * dx + C * dy) * vs
-                    gmx += vmx
-                    gmy += vmy
-                    amx += abs(vmx)
-                    amy += abs(vmy)
+                Tc = st[B_T + p]
+                Tp = Tc * ra  # transmittance in front of this Gaussian
+                st[B_T + p] = Tp * vf + Tc * (ONE - vf)
+                wv = (a * Tp) * vf
+                f0 = st[B_F0 + p]
+                f1 = st[B_F1 + p]
+                f2 = st[B_F2 + p]
+                f3 = st[B_F3 + p]
+                gr += wv * f0
+                gg += wv * f1
+                gb += wv * f2
+                gz += wv * f3
+                s0 = st[B_S0 + p]
+                s1 = st[B_S1 + p]
+                s2 = st[B_S2 + p]
+                s3 = st[B_S3 + p]
+                va = ((cr * Tp - s0 * ra) * f0 + (cg * Tp - s1 * ra) * f1
+                      + (cb * Tp - s2 * ra) * f2 + (cz * Tp - s3 * ra) * f3
+                      + st[B_TF + p] * ra * st[B_VA + p])
+                st[B_S0 + p] = s0 + wv * cr
+                st[B_S1 + p] = s1 + wv * cg
+                st[B_S2 + p] = s2 + wv * cb
+                st[B_S3 + p] = s3 + wv * cz
+                cm = vf * np.float32(araw <= ALPHA_MAX)  # no gradient through the clamp
+                vam = va * cm
+                vs = -a * vam
+                go += vis * vam
+                gA += HALF * dx * dx * vs
+                gB += dx * dy * vs
+                gC += hdy2 * vs
+                vmx = (A * dx + B * dy) * vs
+                vmy = (B * dx + C * dy) * vs
+                gmx += vmx
+                gmy += vmy
+                amx += abs(vmx)
+                amy += abs(vmy)
         if hit:
-            bg = bw[g]
-            bg[0] += gmx
-            bg[1] += gmy
-            bg[2] += gA
-            bg[3] += gB
-            bg[4] += gC
-            bg[5] += go
-            bg[6] += gr
-            bg[7] += gg
-            bg[8] += gb
-            bg[9] += gz
-            bg[10] += amx
-            bg[11] += amy
+            buf[w, g, 0] += gmx
+            buf[w, g, 1] += gmy
+            buf[w, g, 2] += gA
+            buf[w, g, 3] += gB
+            buf[w, g, 4] += gC
+            buf[w, g, 5] += go
+            buf[w, g, 6] += gr
+            buf[w, g, 7] += gg
+            buf[w, g, 8] += gb
+            buf[w, g, 9] += gz
+            buf[w, g, 10] += amx
+            buf[w, g, 11] += amy

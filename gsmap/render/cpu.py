@@ -28,7 +28,7 @@ from .types import EPS2D, TILE_SIZE, Camera, Gaussians, Render, infer_sh_degree
 class _Binning:
     """Per-call tile lists and schedule (numpy)."""
 
-    __slots__ = ("tile_start", "ids", "sched", "wstart", "ntx", "nty", "W", "H", "n_isect", "n_evals")
+    __slots__ = ("tile_start", "ids", "order", "sched", "wstart", "ntx", "nty", "W", "H", "n_isect", "n_evals")
 
     def __init__(self, xy: np.ndarray, radii: np.ndarray, depth: np.ndarray, W: int, H: int):
         n = xy.shape[0]
@@ -42,9 +42,10 @@ class _Binning:
         if n:
             K.tile_rects(xy, radii, self.ntx, self.nty, rects, counts)
             keys = np.ascontiguousarray(depth, dtype=np.float32).view(np.uint32)  # depth > 0: bits are monotone
-            order = K.radix_argsort_u32(keys)
-            self.tile_start, self.ids = K.bin_gaussians(order, rects, self.ntx, ntiles, nw * 4)
+            self.order = K.radix_argsort_u32(keys)
+            self.tile_start, self.ids = K.bin_gaussians(self.order, rects, self.ntx, ntiles, nw * 4)
         else:
+            self.order = np.zeros(0, np.int32)
             self.tile_start = np.zeros(ntiles + 1, np.int64)
             self.ids = np.zeros(0, np.int32)
         self.n_isect = int(self.tile_start[-1])
@@ -63,10 +64,10 @@ def _composite_fwd(b: _Binning, pack: np.ndarray):
     return feat, T, last
 
 
-def _pack(xy, conic, opac, feat) -> np.ndarray:
+def _pack(xy, conic, opac, feat, order) -> np.ndarray:
     pack = np.empty((xy.shape[0], K.PK), np.float32)
     if xy.shape[0]:
-        K.pack_gaussians(xy, conic, opac, feat, pack)
+        K.pack_gaussians(xy, conic, opac, feat, order, pack)
     return pack
 
 
@@ -87,7 +88,7 @@ class RasterizeTiles(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, xy, conic, opac, feat, binning: _Binning, holder: Optional[_AbsGradHolder]):
-        pack = _pack(_np(xy), _np(conic), _np(opac), _np(feat))
+        pack = _pack(_np(xy), _np(conic), _np(opac), _np(feat), binning.order)
         img, T, last = _composite_fwd(binning, pack)
         ctx.binning, ctx.pack, ctx.T, ctx.last, ctx.holder = binning, pack, T, last, holder
         ctx.n = xy.shape[0]
@@ -104,8 +105,10 @@ class RasterizeTiles(torch.autograd.Function):
         if n == 0:
             g = np.zeros((0, K.NG), np.float32)
         else:
-            g = K.raster_bwd(b.sched, b.wstart, b.tile_start, b.ids, ctx.pack, b.W, b.H, b.ntx,
-                             ctx.T, ctx.last, v_img, v_alpha, n)
+            g_rank = K.raster_bwd(b.sched, b.wstart, b.tile_start, b.ids, ctx.pack, b.W, b.H, b.ntx,
+                                  ctx.T, ctx.last, v_img, v_alpha, n)
+            g = np.empty_like(g_rank)
+            g[b.order] = g_rank  # packed rows are in depth order
         g = torch.from_numpy(g)
         h = ctx.holder
         if h is not None:
@@ -114,6 +117,45 @@ class RasterizeTiles(torch.autograd.Function):
             h.target.absgrad = ab
         ctx.pack = ctx.T = ctx.last = ctx.binning = ctx.holder = None
         return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:10], None, None
+
+
+class ProjectGaussians(torch.autograd.Function):
+    """numba EWA projection of the visible Gaussians with a hand-written VJP:
+    (means, quats, scales, opacities, T_cam_world) -> (means2d, conics, opacities_eff, z).
+    The forward values were computed by the detached projection already (passed in)."""
+
+    @staticmethod
+    def forward(ctx, means, quats, scales, opac, Tcw, cam_args, fwd_vals):
+        ctx.cam_args = cam_args
+        ctx.inputs = tuple(_np(t) for t in (means, quats, scales, opac))
+        xy, conic, op, z = (torch.from_numpy(v) for v in fwd_vals)
+        return xy, conic, op, z
+
+    @staticmethod
+    def backward(ctx, v_xy, v_conic, v_op, v_z):
+        means, quats, scales, opac = ctx.inputs
+        n = means.shape[0]
+        R64, t64, fx, fy, cx, cy, W, H, aa = ctx.cam_args
+
+        def arr(v, shape):
+            return np.zeros(shape, np.float32) if v is None else _np(v)
+
+        g_m = np.zeros((n, 3))
+        g_q = np.zeros((n, 4))
+        g_s = np.zeros((n, 3))
+        g_o = np.zeros(n)
+        g_Rt = np.zeros((n, 12))
+        if n:
+            K.project_bwd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, aa,
+                          arr(v_xy, (n, 2)), arr(v_conic, (n, 3)), arr(v_op, (n,)), arr(v_z, (n,)),
+                          g_m, g_q, g_s, g_o, g_Rt)
+        gT = torch.zeros(4, 4, dtype=torch.float32)
+        s = g_Rt.sum(0)
+        gT[:3, :3] = torch.from_numpy(s[:9].reshape(3, 3)).float()
+        gT[:3, 3] = torch.from_numpy(s[9:]).float()
+        ctx.inputs = None
+        f = lambda a: torch.from_numpy(a).float()  # noqa: E731
+        return f(g_m), f(g_q), f(g_s), f(g_o), gT, None, None
 
 
 def project_torch(means, quats, scales, opacities, T_cam_world, Kmat, W, H, mode):
@@ -187,18 +229,17 @@ def rasterize_cpu(
     need_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
 
     # 1. detached projection of everything (numba)
-    Tn = _np(Tcw).astype(np.float32)
+    Tn = Tcw.detach().to(torch.float64).cpu().numpy()
     xy = np.zeros((N, 2), np.float32)
     conic = np.zeros((N, 3), np.float32)
     op_eff = np.zeros(N, np.float32)
     depth = np.zeros(N, np.float32)
     radii = np.zeros((N, 2), np.int32)
+    R64, t64 = np.ascontiguousarray(Tn[:3, :3]), np.ascontiguousarray(Tn[:3, 3])
+    fx, fy, cx, cy = float(Kmat[0, 0]), float(Kmat[1, 1]), float(Kmat[0, 2]), float(Kmat[1, 2])
     if N:
-        K.project_nograd(
-            _np(means), _np(quats), _np(scales), _np(opac), np.ascontiguousarray(Tn[:3, :3]), np.ascontiguousarray(Tn[:3, 3]),
-            float(Kmat[0, 0]), float(Kmat[1, 1]), float(Kmat[0, 2]), float(Kmat[1, 2]), W, H,
-            float(cam.near), float(cam.far), mode == "antialiased", xy, conic, op_eff, depth, radii,
-        )
+        K.project_nograd(_np(means), _np(quats), _np(scales), _np(opac), R64, t64, fx, fy, cx, cy, W, H,
+                         float(cam.near), float(cam.far), mode == "antialiased", xy, conic, op_eff, depth, radii)
     vis_np = np.flatnonzero(radii[:, 0] > 0)
     vis_idx = torch.from_numpy(vis_np.astype(np.int64))
     n = vis_np.shape[0]
@@ -211,12 +252,12 @@ def rasterize_cpu(
     bg = None if background is None else background.to(f32).reshape(3)
     if need_grad:
         sel = lambda t: t.index_select(0, vis_idx)  # noqa: E731
-        # projection in float64 (then float32 for the kernels): the 2D covariance and its
-        # determinant lose digits to cancellation for thin Gaussians in float32
-        d64 = lambda t: sel(t).to(torch.float64)  # noqa: E731
-        m2d_v, conics_v, op_v, z_t = project_torch(d64(means), d64(quats), d64(scales), d64(opac),
-                                                   Tcw.to(torch.float64), Kmat, W, H, mode)
-        m2d_v, conics_v, op_v, z_t = m2d_v.to(f32), conics_v.to(f32), op_v.to(f32), z_t.to(f32)
+        # numba projection (float64 inside: the 2D covariance and its determinant lose
+        # digits to cancellation for thin Gaussians in float32) with its own VJP
+        cam_args = (R64, t64, fx, fy, cx, cy, W, H, mode == "antialiased")
+        fwd_vals = (xy[vis_np], conic[vis_np], op_eff[vis_np], depth[vis_np])
+        m2d_v, conics_v, op_v, z_t = ProjectGaussians.apply(sel(means), sel(quats), sel(scales), sel(opac), Tcw,
+                                                            cam_args, fwd_vals)
         means2d_b = torch.zeros(1, N, 2, dtype=f32).index_copy(1, vis_idx, m2d_v[None])
         means2d = means2d_b[0]
         xy_in = means2d.index_select(0, vis_idx)
@@ -235,7 +276,7 @@ def rasterize_cpu(
             feat_np = np.empty((n, 4), np.float32)
             feat_np[:, :3] = _np(rgb_v)
             feat_np[:, 3] = z_v
-            pack = _pack(xy_v, conic[vis_np], op_eff[vis_np], feat_np)
+            pack = _pack(xy_v, conic[vis_np], op_eff[vis_np], feat_np, binning.order)
             img_np, T_np, _ = _composite_fwd(binning, pack)
             img = torch.from_numpy(img_np)
             alpha = torch.from_numpy(1.0 - T_np)
