@@ -11,7 +11,7 @@ from gsmap.config import Config
 class SynthConfig(Config):
     """Everything a synthetic drive depends on (with the seed it is reproducible)."""
 
-    preset: str = "town"
+    preset: str = "town"               # a label (the name of the preset the values came from)
     frames: int = 60
     scale: float = 0.5                 # image = round(1242 s) x round(375 s)
     seed: int = 0
@@ -36,9 +36,13 @@ class SynthConfig(Config):
     building_gap: tuple[float, float] = (0.0, 3.0)
     tree_spacing: float = 30.0         # 0 = no trees
     tree_prob: float = 0.5
-    tree_offset: float = 1.0           # from the kerb (negative: into the verge)
+    tree_offset: float = 1.0           # from the kerb outwards
+    tree_scatter: float = 0.0          # extra random outward offset (trees in a verge)
+    tree_radius: float = 1.8           # largest foliage blob radius
     pole_spacing: float = 28.0
     sign_prob: float = 0.5
+    zebra_spacing: float = 140.0       # metres between zebra crossings (0 = none)
+    dash_length: tuple[float, float] = (3.0, 6.0)   # lane divider dash and gap
     # traffic
     parked_per_100m: float = 9.0       # per side
     moving_cars: int = 6
@@ -67,7 +71,8 @@ _TOWN = SynthConfig()
 _BOULEVARD = dataclasses.replace(
     _TOWN, preset="boulevard", lanes_per_direction=2, lane_width=3.4, median_width=2.0, parking_width=2.4,
     sidewalk_width=4.5, building_prob=0.45, building_setback=(6.0, 14.0), building_height=(6.0, 15.0),
-    building_gap=(4.0, 18.0), tree_spacing=9.0, tree_prob=0.95, tree_offset=1.2, pole_spacing=36.0,
+    building_gap=(4.0, 18.0), tree_spacing=9.0, tree_prob=0.95, tree_offset=1.2, tree_radius=2.8, pole_spacing=36.0,
+    zebra_spacing=0.0,
     sign_prob=0.3, parked_per_100m=4.0, moving_cars=10, pedestrians=6, min_curve_radius=120.0,
     max_curve_radius=250.0,
 )
@@ -76,7 +81,8 @@ _HIGHWAY = dataclasses.replace(
     _TOWN, preset="highway", lanes_per_direction=3, lane_width=3.75, median_width=3.0, parking_width=2.5,
     kerb_height=0.0, sidewalk_width=0.0, building_prob=0.12, building_setback=(25.0, 45.0),
     building_length=(15.0, 40.0), building_height=(5.0, 12.0), building_gap=(20.0, 60.0),
-    tree_spacing=22.0, tree_prob=0.45, tree_offset=-9.0, pole_spacing=45.0, sign_prob=0.25,
+    tree_spacing=22.0, tree_prob=0.45, tree_offset=8.0, tree_scatter=6.0, tree_radius=2.8, pole_spacing=45.0,
+    sign_prob=0.25, zebra_spacing=0.0, dash_length=(6.0, 12.0),
     parked_per_100m=0.0, moving_cars=28, trucks_frac=0.2, pedestrians=0, speed_mps=12.0,
     min_curve_radius=300.0, max_curve_radius=600.0, texture_contrast=0.7,
 )

@@ -112,8 +112,8 @@ def make_layout(cfg: SynthConfig) -> Layout:
 
     markings = _markings(cfg, r0, lanes_outer)
     zebras = []
-    if cfg.preset == "town":
-        zebras = sorted(rng.uniform(20.0, s_max - 20.0, size=max(1, int((s_max - s_min) / 140))).tolist())
+    if cfg.zebra_spacing > 0:
+        zebras = sorted(rng.uniform(20.0, s_max - 20.0, size=max(1, int((s_max - s_min) / cfg.zebra_spacing))).tolist())
     _road_strip(mb, road, cfg, s_min, s_max, r0, kerb, side_walk_outer, extent)
 
     occupied: list[tuple[int, float, float]] = []   # (side, s_lo, s_hi) of roadside objects
@@ -145,14 +145,15 @@ def _sun(rng: np.random.Generator) -> np.ndarray:
 def _markings(cfg: SynthConfig, r0: float, lanes_outer: float) -> list[Marking]:
     out: list[Marking] = []
     lw, n = cfg.lane_width, cfg.lanes_per_direction
-    long_dash = cfg.preset == "highway"
+    dash, gap = cfg.dash_length
+    long_dash = dash > 4.0
     for side in (-1.0, 1.0):
         if r0 == 0.0 and side > 0:
             out.append(Marking(0.0, 0.12, 3.0, 6.0))
         elif r0 > 0.0:
             out.append(Marking(side * (r0 + 0.25), 0.15, 0.0, 0.0, yellow=False))
         for k in range(1, n):
-            out.append(Marking(side * (r0 + k * lw), 0.13, 6.0 if long_dash else 3.0, 12.0 if long_dash else 6.0))
+            out.append(Marking(side * (r0 + k * lw), 0.13, dash, gap))
         out.append(Marking(side * (lanes_outer + 0.1), 0.15 if long_dash else 0.12, 0.0, 0.0))
     return out
 
@@ -230,19 +231,18 @@ def _buildings(mb, P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, 
 def _trees(mb, P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb, occupied) -> None:
     if cfg.tree_spacing <= 0:
         return
-    small = cfg.preset == "town"
     for side in (-1.0, 1.0):
         s = s_min + rng.uniform(0, cfg.tree_spacing)
         while s < s_max:
             if rng.uniform() < cfg.tree_prob:
-                d = side * (kerb + cfg.tree_offset + (rng.uniform(0, 6) if cfg.preset == "highway" else 0.0))
+                d = side * (kerb + cfg.tree_offset + rng.uniform(0, cfg.tree_scatter))
                 T = road.frame(s, d, cfg.kerb_height)
                 trunk_h = rng.uniform(2.4, 3.4)
                 trunk_r = rng.uniform(0.12, 0.22)
                 mb.add(*cylinder(T, trunk_r, trunk_h, sides=8, centre=(0, 0, 0.5 * trunk_h), tex_T=np.eye(4)), M.BARK,
                        P.add(*(np.array([0.32, 0.24, 0.17]) * rng.uniform(0.7, 1.2))))
                 leaf = P.add(*(np.array([0.20, 0.36, 0.12]) * rng.uniform(0.7, 1.3, 3)), rng.uniform(0, 1))
-                r_max = 1.8 if small else 2.8
+                r_max = cfg.tree_radius
                 for _ in range(rng.integers(2, 5)):
                     r = rng.uniform(0.6, 1.0) * r_max
                     # canopy bottom above head height: pedestrians walk beneath

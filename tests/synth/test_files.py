@@ -89,3 +89,12 @@ def test_bad_config_refused(tmp_path, tiny_cfg):
         synthesize(tmp_path / "b", tiny_cfg.replace(scale=0.0), progress=False)
     with pytest.raises(InputError, match="preset"):
         synthesize(tmp_path / "c", tiny_cfg.replace(preset="mars"), progress=False)
+
+
+def test_resolved_config_reproduces_the_drive(tiny_drive, tiny_cfg):
+    """gt/synth_config.json loads back into the same SynthConfig (a drive can be regenerated)."""
+    from gsmap.config import load_config_file
+    from gsmap.synth import SynthConfig
+
+    cfg = load_config_file(SynthConfig, tiny_drive / "gt/synth_config.json")
+    assert cfg.replace(preset=tiny_cfg.preset) == tiny_cfg
