@@ -2,7 +2,6 @@
 with ground truth and a query set."""
 from __future__ import annotations
 
-import json
 import logging
 import shutil
 from concurrent.futures import ThreadPoolExecutor
@@ -11,17 +10,17 @@ from pathlib import Path
 import numpy as np
 
 from gsmap.errors import InputError
-from gsmap.geometry import invert_T, transform_points
+from gsmap.geometry import invert_T
 from gsmap.io.atomic import atomic_write_json, atomic_write_text
 from gsmap.io.exr import write_depth_exr
 from gsmap.io.images import write_mask, write_rgb
 from gsmap.synth import calib as C
 from gsmap.synth.config import PRESETS, SynthConfig
-from gsmap.synth.layout import Layout, make_layout
+from gsmap.synth.layout import make_layout
 from gsmap.synth.oxts import DATAFORMAT, format_oxts_line, oxts_records, rpy_from_R
 from gsmap.synth.queries import query_specs, varied_traffic
 from gsmap.synth.render import ActorScene, Caster, actor_mesh, lidar_directions, render_camera, render_lidar
-from gsmap.synth.tracklets import Tracklet, TrackletPose, tracklets_xml
+from gsmap.synth.tracklets import Tracklet, TrackletPose, occlusion_truncation, tracklets_xml
 from gsmap.synth.writer import poses_text, write_timestamps, write_uint16_png, write_velodyne_bin
 
 log = logging.getLogger("gsmap.synth")
@@ -140,7 +139,7 @@ def synthesize(out_dir: str | Path, config: SynthConfig, overwrite: bool = False
             T_G_obj = a.pose(layout.road, float(t))
             T_velo_obj = T_velo_G @ T_G_obj
             rx, ry, rz = rpy_from_R(T_velo_obj[:3, :3])
-            occl, trunc = _visibility(a, T_cam_G @ T_G_obj, K, W, H,
+            occl, trunc = occlusion_truncation(a.size, T_cam_G @ T_G_obj, K, W, H,
                                       int(px_count[inst_id + 1]))
             poses_by_inst[inst_id][i] = TrackletPose(*T_velo_obj[:3, 3], rx, ry, rz, occl, trunc)
         if pbar is not None:
@@ -284,26 +283,3 @@ def _gnss_origin(seed: int) -> tuple[float, float, float]:
     """A plausible origin around Karlsruhe, different for each seed."""
     r = np.random.default_rng(np.random.SeedSequence([seed, 0x6E55]))
     return 49.0 + float(r.uniform(0.0, 0.03)), 8.39 + float(r.uniform(0.0, 0.06)), 110.0 + float(r.uniform(0, 10))
-
-
-def _visibility(a, T_cam_obj: np.ndarray, K: np.ndarray, W: int, H: int, visible_px: int) -> tuple[int, int]:
-    """(occlusion 0..3, truncation 0..2) from the projected box and the pixels
-    the object really covers in the instance mask."""
-    import cv2
-    l, w, h = a.size
-    x, y, z = np.meshgrid([-l / 2, l / 2], [-w / 2, w / 2], [0.0, h], indexing="ij")
-    corners = transform_points(T_cam_obj, np.stack([x.ravel(), y.ravel(), z.ravel()], 1))
-    front = corners[:, 2] > 0.1
-    if not front.any():
-        return 3, 2
-    uv = corners[front] @ K.T
-    uv = uv[:, :2] / uv[:, 2:3]
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
-    trunc = 0 if (inside.all() and front.all()) else (2 if not inside.any() and visible_px == 0 else 1)
-    if visible_px == 0:
-        return 3, trunc
-    hull = cv2.convexHull(np.clip(uv, [-W, -H], [2 * W, 2 * H]).astype(np.float32))
-    poly = cv2.intersectConvexConvex(hull, np.array([[0, 0], [W - 1, 0], [W - 1, H - 1], [0, H - 1]], np.float32))[1]
-    area = max(float(cv2.contourArea(poly)) if poly is not None else 0.0, 1.0)
-    frac = visible_px / area
-    return (0 if frac > 0.6 else 1 if frac > 0.25 else 2), trunc

@@ -68,7 +68,7 @@ class Layout:
         return T
 
 
-class _Params:
+class ParamTable:
     def __init__(self) -> None:
         self.rows: list[np.ndarray] = [np.zeros(M.PARAM_WIDTH, np.float32)]
 
@@ -107,7 +107,7 @@ def make_layout(cfg: SynthConfig) -> Layout:
     ego_lane = cfg.lanes_per_direction // 2
     ego_d = -(r0 + (ego_lane + 0.5) * cfg.lane_width)
     extent = min(cfg.ground_extent, 0.7 * cfg.min_curve_radius)
-    P = _Params()
+    P = ParamTable()
     mb = MeshBuilder()
 
     markings = _markings(cfg, r0, lanes_outer)
@@ -201,7 +201,7 @@ def _road_strip(mb: MeshBuilder, road: Road, cfg: SynthConfig, s_min: float, s_m
     mb.add(verts, np.concatenate(tris), tex, np.concatenate(mats))
 
 
-def _buildings(mb, P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, front: float) -> None:
+def _buildings(mb, P: ParamTable, rng, road: Road, cfg: SynthConfig, s_min, s_max, front: float) -> None:
     for side in (-1.0, 1.0):
         s = s_min + rng.uniform(0, 5)
         while s < s_max:
@@ -228,7 +228,7 @@ def _buildings(mb, P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, 
             s += length + rng.uniform(*cfg.building_gap)
 
 
-def _trees(mb, P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb, occupied) -> None:
+def _trees(mb, P: ParamTable, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb, occupied) -> None:
     if cfg.tree_spacing <= 0:
         return
     for side in (-1.0, 1.0):
@@ -254,7 +254,7 @@ def _trees(mb, P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb
             s += cfg.tree_spacing * rng.uniform(0.8, 1.2)
 
 
-def _poles_and_signs(mb, P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb, occupied) -> None:
+def _poles_and_signs(mb, P: ParamTable, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb, occupied) -> None:
     metal = P.add(0.45, 0.46, 0.48)
     for side in (-1.0, 1.0):
         s = s_min + rng.uniform(0, cfg.pole_spacing)
@@ -287,7 +287,7 @@ def _guard_rails(mb, road: Road, s_min, s_max, ds: list[float]) -> None:
                 mb.add(*box(T, (0.12, 0.12, 0.75), (0, 0, 0.375), tex_T=np.eye(4)), M.METAL, 0)
 
 
-def _car_params(P: _Params, rng, size) -> int:
+def _car_params(P: ParamTable, rng, size) -> int:
     col = _CAR_COLOURS[rng.integers(len(_CAR_COLOURS))] * rng.uniform(0.9, 1.05)
     first = P.add(*np.clip(col, 0, 1), rng.uniform(0, 1), *size)
     P.add(0.95, 0.92, 0.8)      # front lights / truck cargo
@@ -295,7 +295,7 @@ def _car_params(P: _Params, rng, size) -> int:
     return first
 
 
-def _car(P: _Params, rng, label: str | None = None) -> tuple[str, tuple[float, float, float], MeshBuilder, int]:
+def make_car(P: ParamTable, rng, label: str | None = None) -> tuple[str, tuple[float, float, float], MeshBuilder, int]:
     if label is None:
         label = "Van" if rng.uniform() < 0.12 else "Car"
     if label == "Truck":
@@ -311,7 +311,7 @@ def _car(P: _Params, rng, label: str | None = None) -> tuple[str, tuple[float, f
     return label, size, mesh, param
 
 
-def _parked(P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb) -> list[Actor]:
+def _parked(P: ParamTable, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb) -> list[Actor]:
     out: list[Actor] = []
     if cfg.parked_per_100m <= 0 or cfg.parking_width <= 0:
         return out
@@ -320,7 +320,7 @@ def _parked(P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb) -
     for side in (-1.0, 1.0):
         s = s_min + 40.0 + rng.uniform(0, 5)
         while s < s_max - 40.0:
-            label, size, mesh, param = _car(P, rng)
+            label, size, mesh, param = make_car(P, rng)
             sc = s + 0.5 * size[0]
             out.append(Actor(label, size, sc, side * (d_abs + rng.uniform(-0.15, 0.15)), 0.0, side > 0, param,
                              local=mesh))
@@ -328,7 +328,7 @@ def _parked(P: _Params, rng, road: Road, cfg: SynthConfig, s_min, s_max, kerb) -
     return out
 
 
-def _moving(P: _Params, rng, lay: Layout, cfg: SynthConfig, r0: float, duration: float) -> list[Actor]:
+def _moving(P: ParamTable, rng, lay: Layout, cfg: SynthConfig, r0: float, duration: float) -> list[Actor]:
     out: list[Actor] = []
     lanes = [(side, k) for side in (-1.0, 1.0) for k in range(cfg.lanes_per_direction)]
     ego_lane = cfg.lanes_per_direction // 2
@@ -360,14 +360,14 @@ def _moving(P: _Params, rng, lay: Layout, cfg: SynthConfig, r0: float, duration:
         if any(abs(s0 - o) < 14.0 for o in taken[(side, k)]):
             continue
         label = "Truck" if rng.uniform() < cfg.trucks_frac else None
-        label, size, mesh, param = _car(P, rng, label)
+        label, size, mesh, param = make_car(P, rng, label)
         taken[(side, k)].append(s0)
         d = side * (r0 + (k + 0.5) * cfg.lane_width) + rng.uniform(-0.2, 0.2)
         out.append(Actor(label, size, s0, d, v, reverse, param, local=mesh))
     return out
 
 
-def _pedestrians(P: _Params, rng, lay: Layout, cfg: SynthConfig, kerb: float, duration: float) -> list[Actor]:
+def _pedestrians(P: ParamTable, rng, lay: Layout, cfg: SynthConfig, kerb: float, duration: float) -> list[Actor]:
     out: list[Actor] = []
     if cfg.sidewalk_width < 2.0:
         return out

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gsmap.synth.actors import Actor
-from gsmap.synth.layout import Layout, _car, _Params
+from gsmap.synth.layout import Layout, ParamTable, make_car
 
 
 @dataclass
@@ -59,7 +59,7 @@ def varied_traffic(layout: Layout, actors: list[tuple[int, Actor]], q: QuerySpec
     """Another traffic situation at the query: some cars removed, some parked
     cars shifted, a few cars added near the camera (never on top of it).
     Returns (actors, parameter table extended with the new cars' rows)."""
-    P = _Params()
+    P = ParamTable()
     P.rows = [r for r in layout.params]
     cam_s = _nearest_s(layout, q.T_G_cam[:2, 3])
     out: list[tuple[int, Actor]] = []
@@ -76,7 +76,7 @@ def varied_traffic(layout: Layout, actors: list[tuple[int, Actor]], q: QuerySpec
     cfg = layout.cfg
     next_id = 1 + max([i for i, _ in actors], default=-1)
     for _ in range(4):
-        label, size, mesh, param = _car(P, rng)
+        label, size, mesh, param = make_car(P, rng)
         if cfg.parked_per_100m > 0 and rng.uniform() < 0.6:
             side = float(rng.choice([-1.0, 1.0]))
             d = side * (layout.kerb - 0.5 * cfg.parking_width)

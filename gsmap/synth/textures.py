@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from gsmap.synth import materials as M
-from gsmap.synth.noise import cell_hash2, fbm2, fbm3, noise2, noise3
+from gsmap.synth.noise import cell_hash2, fbm2, noise2, noise3
 
 F32 = np.float32
 

@@ -11,6 +11,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
+import numpy as np
+
+from gsmap.geometry import transform_points
+
 
 @dataclass
 class TrackletPose:
@@ -64,3 +69,26 @@ def tracklets_xml(tracklets: list[Tracklet]) -> str:
         L += ["\t\t</poses>", "\t\t<finished>1</finished>", "\t</item>"]
     L += ["</tracklets>", "</boost_serialization>"]
     return "\n".join(L) + "\n"
+
+
+def occlusion_truncation(size_lwh, T_cam_obj: np.ndarray, K: np.ndarray, W: int, H: int,
+                         visible_px: int) -> tuple[int, int]:
+    """(occlusion 0..3, truncation 0..2) from the projected box and the pixels
+    the object really covers in the instance mask (T_cam_obj: box bottom centre)."""
+    l, w, h = size_lwh
+    x, y, z = np.meshgrid([-l / 2, l / 2], [-w / 2, w / 2], [0.0, h], indexing="ij")
+    corners = transform_points(T_cam_obj, np.stack([x.ravel(), y.ravel(), z.ravel()], 1))
+    front = corners[:, 2] > 0.1
+    if not front.any():
+        return 3, 2
+    uv = corners[front] @ K.T
+    uv = uv[:, :2] / uv[:, 2:3]
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+    trunc = 0 if (inside.all() and front.all()) else (2 if not inside.any() and visible_px == 0 else 1)
+    if visible_px == 0:
+        return 3, trunc
+    hull = cv2.convexHull(np.clip(uv, [-W, -H], [2 * W, 2 * H]).astype(np.float32))
+    poly = cv2.intersectConvexConvex(hull, np.array([[0, 0], [W - 1, 0], [W - 1, H - 1], [0, H - 1]], np.float32))[1]
+    area = max(float(cv2.contourArea(poly)) if poly is not None else 0.0, 1.0)
+    frac = visible_px / area
+    return (0 if frac > 0.6 else 1 if frac > 0.25 else 2), trunc

@@ -80,8 +80,9 @@ def _bilinear_inverse_depth(depth, uv):
     a, b = uv[:, 0] - u0, uv[:, 1] - v0
     inv = 1.0 / depth
     u1, v1 = np.minimum(u0 + 1, W - 1), np.minimum(v0 + 1, H - 1)
-    z = 1.0 / ((1 - a) * (1 - b) * inv[v0, u0] + a * (1 - b) * inv[v0, u1] + (1 - a) * b * inv[v1, u0]
-               + a * b * inv[v1, u1])
+    with np.errstate(divide="ignore"):      # sky (inverse depth 0) gives inf, and is not planar below
+        z = 1.0 / ((1 - a) * (1 - b) * inv[v0, u0] + a * (1 - b) * inv[v0, u1] + (1 - a) * b * inv[v1, u0]
+                   + a * b * inv[v1, u1])
     # planarity of the 4x4 neighbourhood: second differences of inverse depth vanish on a plane,
     # so there the interpolation is exact; elsewhere the point sits on a depth edge
     pad = np.pad(inv, 2, constant_values=0.0)
