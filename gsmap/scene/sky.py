@@ -44,16 +44,33 @@ def sample_cubemap(cubemap: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
             + g(y1, x0) * (1 - fx) * fy + g(y1, x1) * fx * fy)
 
 
+_RAYS: dict = {}
+
+
+def camera_rays(K: torch.Tensor, width: int, height: int) -> torch.Tensor:
+    """Camera-frame rays (x, y, 1) of every pixel centre [H*W,3], cached per camera."""
+    key = (tuple(round(float(x), 6) for x in K.reshape(-1)[:6]), width, height)
+    r = _RAYS.get(key)
+    if r is None:
+        if len(_RAYS) > 16:
+            _RAYS.clear()
+        r = _RAYS[key] = _camera_rays(K, width, height)
+    return r
+
+
 def pixel_directions(K: torch.Tensor, R_world_cam: torch.Tensor, width: int, height: int) -> torch.Tensor:
     """World view direction of every pixel centre -> [H*W,3] (not normalised)."""
+    return camera_rays(K, width, height) @ R_world_cam.float().T
+
+
+def _camera_rays(K: torch.Tensor, width: int, height: int) -> torch.Tensor:
     u = torch.arange(width, dtype=torch.float32)
     v = torch.arange(height, dtype=torch.float32)
     vv, uu = torch.meshgrid(v, u, indexing="ij")
     Kf = K.float()
     x = (uu - Kf[0, 2]) / Kf[0, 0]
     y = (vv - Kf[1, 2]) / Kf[1, 1]
-    rays = torch.stack([x, y, torch.ones_like(x)], -1).reshape(-1, 3)
-    return rays @ R_world_cam.float().T
+    return torch.stack([x, y, torch.ones_like(x)], -1).reshape(-1, 3)
 
 
 class SkyNode:

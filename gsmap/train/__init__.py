@@ -1,5 +1,11 @@
 """Training: losses, densification, the trainer (= `gsmap build`), image metrics."""
-from gsmap.train.config import PRESETS, BuildConfig
+import os
+
+# Before torch/numba load their thread pools (see gsmap.train.threads).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
+
+from gsmap.train.config import PRESETS, BuildConfig  # noqa: E402
 
 
 def build_map(*args, **kwargs):

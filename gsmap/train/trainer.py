@@ -136,7 +136,9 @@ def build_map(drive_path, map_dir: Path, config: BuildConfig, *, resume: bool = 
     completion of a finished build, continuation of an interrupted one)."""
     from gsmap.train.lock import map_lock
 
-    torch.set_num_threads(int(os.environ.get("GSMAP_TORCH_THREADS", "1")))
+    from gsmap.train.threads import configure_threads
+
+    configure_threads()
     map_dir = Path(map_dir)
     if (map_dir / "map.json").exists() and not (resume or overwrite):
         raise InputError("folder already holds a map", map_dir, "pass --overwrite to rebuild it or --resume to continue")
@@ -286,8 +288,12 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
                 with torch.no_grad():
                     p = psnr(out.rgb.detach(), L.rgb)
                 el = time.time() - t_loop
+                rate = (step1 - start) / max(el, 1e-9)
                 pbar.set_postfix(loss=f"{lv:.4f}", psnr=f"{p:.2f}", gaussians=graph.num_gaussians(),
-                                 its=f"{(step1 - start) / max(el, 1e-9):.2f}", refresh=False)
+                                 its=f"{rate:.2f}", refresh=False)
+                if pbar.disable and step % 100 == 0:
+                    log.info("step %d/%d: loss %.4f, PSNR %.2f dB, %d Gaussians, %.2f it/s", step1, cfg.iters, lv, p,
+                             graph.num_gaussians(), rate)
             pbar.update(1)
             if cfg.eval_every and step1 % cfg.eval_every == 0 and step1 < cfg.iters:
                 ev = evaluate(graph, frames, eval_ids, backend=backend)
