@@ -71,6 +71,24 @@ def test_read_drive_round_trip(tiny_drive, tiny_cfg):
             assert np.all(np.abs(loc) <= half), (inst.id, np.abs(loc).max(0), half)
             labels_seen += 1
     assert labels_seen > 0
+    # LiDAR through the reader's calibration lands on the ground-truth depth
+    ok = n = 0
+    for f in d.frames:
+        pts = d.load_lidar(f)[:, :3].astype(np.float64)
+        lab = np.fromfile(tiny_drive / "gt/lidar_instance" / f"{f.name}.bin", np.uint16)
+        T = invert_T(f.T_world_cam) @ f.T_world_lidar
+        p = pts @ T[:3, :3].T + T[:3, 3]
+        front = p[:, 2] > 1.0
+        p, lab = p[front], lab[front]
+        uv = p @ d.K.T
+        uv = uv[:, :2] / uv[:, 2:]
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+        depth = read_depth_exr(d.gt_dir / "depth" / f"{f.name}.exr")
+        z, planar = _bilinear_inverse_depth(depth, uv[inside])
+        sel = planar & (lab[inside] == 0)
+        n += sel.sum()
+        ok += (np.abs(z[sel] - p[inside][sel, 2]) < 0.02).sum()
+    assert n > 1000 and ok / n >= 0.99
 
 
 def _bilinear_inverse_depth(depth, uv):
