@@ -272,8 +272,12 @@ def main() -> None:
     ap.add_argument("--no-scaling", action="store_true")
     ap.add_argument("--no-overwrite", action="store_true", help="reuse an existing bake")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "anchors.json")
+    ap.add_argument("--scaling-from", type=Path, default=None, help="take retrieval_ms from this earlier result file")
     args = ap.parse_args()
     os.environ.setdefault("GSMAP_NO_PROGRESS", "1")
+    import logging
+
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s: %(message)s")
 
     from gsmap.anchors.config import PRESETS
     from gsmap.config import resolve
@@ -304,7 +308,11 @@ def main() -> None:
             for k in ("depth_median_rel_err", "top1_recall", "top5_recall", "anchors_per_s", "mb_per_km"):
                 vals = [r.get(k) for r in per_map.values() if r.get(k) is not None]
                 result[k] = (min(vals) if k in ("top1_recall", "top5_recall", "anchors_per_s") else max(vals)) if vals else first.get(k)
-    if not args.no_scaling:
+    if args.scaling_from is not None:
+        prev = json.loads(args.scaling_from.read_text())
+        result["retrieval_ms"], result["retrieval_detail"] = prev["retrieval_ms"], prev["retrieval_detail"]
+        result["retrieval_machine"] = prev.get("machine")
+    elif not args.no_scaling:
         sc = scaling([int(s) for s in args.sizes.split(",")], args.dim)
         result["retrieval_ms"] = {k: v["ms"] for k, v in sc.items()}
         result["retrieval_detail"] = sc

@@ -1,7 +1,8 @@
-"""Which anchor selection defaults? Bake one dense library (every mapping frame,
-the full lateral x yaw grid), then score sub-libraries that other settings
-would have selected: retrieval recall on the synthetic query set (issue 5's
-criterion) against the number of anchors (library size).
+"""Which anchor selection defaults? Take one dense library (by default the
+full lateral x yaw grid at 2 m spacing, as bench/anchors.py bakes it), then
+score the sub-libraries that sparser settings select from its keyframes:
+retrieval recall on the synthetic query set (issue 5's criterion) against the
+number of anchors (library size).
 
     python bench/anchors_selection_study.py MAP [--dense-done]
 
@@ -40,13 +41,16 @@ def main() -> None:
 
     lat_grid, yaw_grid = (-1.5, 0.0, 1.5), (-10.0, 0.0, 10.0)
     if not args.dense_done:
-        bake_anchors(args.map, AnchorConfig(spacing=0.01, max_yaw=5.0, lateral=lat_grid, yaw=yaw_grid,
-                                            features=(args.features,)))
+        bake_anchors(args.map, AnchorConfig(spacing=2.0, lateral=lat_grid, yaw=yaw_grid, features=(args.features,)))
     lib = AnchorLibrary.load(args.map)
     ex = lib.default_extractor
     by_name = {a.name: i for i, a in enumerate(lib.anchors)}
     mj = json.loads((args.map / "map.json").read_text())
     T, frames = _trajectory(mj, args.map / "map.json")
+    # keyframes of sparser settings are chosen among the dense library's keyframes
+    have = {a.source_frame for a in lib.anchors}
+    keep = [i for i, f in enumerate(frames) if f in have]
+    T, frames = T[keep], [frames[i] for i in keep]
     drive = Path(mj["source"]["path"])
     qj = json.loads((drive / "queries" / "queries.json").read_text())
     extractor, _ = get_pipeline(args.features, max_keypoints=lib.manifest["features"][ex]["max_keypoints"])
@@ -55,7 +59,7 @@ def main() -> None:
     feats = {a.name: lib.features(ex, a.name).descriptors for a in lib.anchors}
 
     rows = []
-    for spacing in (1.0, 2.0, 3.0, 4.0, 6.0):
+    for spacing in (2.0, 4.0, 6.0, 8.0):
         for lateral in ((0.0,), (-1.5, 0.0, 1.5)):
             for yaw in ((0.0,), (-10.0, 0.0, 10.0)):
                 for k, pca in ((64, 0), (64, 128), (32, 0)):
