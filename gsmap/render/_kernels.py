@@ -5,19 +5,21 @@ Layout conventions
 ------------------
 * Gaussians are "compact": only the visible ones, indexed 0..n-1.
 * ``pack`` [n, PK] float32 rows hold everything the compositing reads about one
-  Gaussian (one 64-byte cache line):  mx my A B C o q invA detc r g b z _ _ _
+  Gaussian (one 64-byte cache line):  mx my A B C o q invA detc r g b z ex ey _
   where (A, B, C) is the conic (power = 0.5(A dx^2 + C dy^2) + B dx dy) and
-  q = 2 ln(o / (1/255)) + margin bounds the Mahalanobis^2 where alpha >= 1/255.
+  q = 2 ln(o / (1/255)) + margin bounds the Mahalanobis^2 where alpha >= 1/255;
+  ex, ey = sqrt(q cov_xx), sqrt(q cov_yy) are the half extents of that ellipse.
 * Tiles are 16x16 pixels, id = ty * ntx + tx; ``tile_start`` [ntiles+1] offsets into
   ``isect_ids`` (compact Gaussian ids, depth-sorted inside each tile).
 * Pixel centres are at integer coordinates (K convention); gsplat's are at +0.5, so
   the tile-box arithmetic below adds 0.5 to reproduce gsplat's tile sets exactly.
 
-Pixel spans: a Gaussian's alpha is >= 1/255 only inside the ellipse
+Pixel boxes: a Gaussian's alpha is >= 1/255 only inside the ellipse
 A dx^2 + 2B dx dy + C dy^2 <= 2 ln(255 o), which lies inside its (opacity-aware, at most
-3.33 sigma) box, hence inside its tiles.  So the kernels only visit, in each row, the
-pixels of the ellipse's (slightly enlarged) span; every other pixel of the tile would
-have been skipped by the 1/255 test anyway.  The per-pixel tests are the exact ones.
+3.33 sigma) box, hence inside its tiles.  So the kernels only visit the tile rows and
+8-pixel half rows that the ellipse's (slightly enlarged) bounding box touches; every
+other pixel of the tile would have been skipped by the 1/255 test anyway.  The
+per-pixel tests are the exact ones, so the result is gsplat's.
 """
 
 from __future__ import annotations
@@ -462,8 +464,12 @@ def pack_gaussians(xy, conic, opac, feat, order, pack):
         pack[j, 10] = feat[i, 1]
         pack[j, 11] = feat[i, 2]
         pack[j, 12] = feat[i, 3]
-        pack[j, 13] = ZERO
-        pack[j, 14] = ZERO
+        if A > 0 and detc > 0:  # half extents of the ellipse: sqrt(q cov_xx), sqrt(q cov_yy)
+            pack[j, 13] = np.float32(math.sqrt(q * C / detc))
+            pack[j, 14] = np.float32(math.sqrt(q * A / detc))
+        else:
+            pack[j, 13] = np.float32(np.inf)
+            pack[j, 14] = np.float32(np.inf)
         pack[j, 15] = ZERO
 
 
@@ -484,29 +490,19 @@ def _ceil(x):
 
 
 @njit(inline="always")
-def _rows(my, q, A, invA, detc, y0, y1):
-    """Row range [r0, r1] of the Gaussian's ellipse, clipped to [y0, y1)."""
-    if invA > 0:
-        ry = math.sqrt(q * A / detc)  # sqrt(q * cov_yy), cov_yy = A / detc
-        r0 = max(y0, _ceil(my - ry))
-        r1 = min(y1 - 1, _floor(my + ry))
+def _box(mx, my, ex, ey, x0, x1, y0, y1):
+    """Rows [r0, r1] and lane range [h0, h1) (whole 8-lane halves) of the tile covered by
+    the ellipse's bounding box (half extents ex, ey); r0 > r1 or h0 >= h1 when empty."""
+    if ey < np.float32(1e30):
+        r0 = max(y0, _ceil(my - ey))
+        r1 = min(y1 - 1, _floor(my + ey))
+        c0 = max(x0, _ceil(mx - ex))
+        c1 = min(x1 - 1, _floor(mx + ex))
     else:
-        r0 = y0
-        r1 = y1 - 1
-    return r0, r1
-
-
-@njit(inline="always")
-def _span_empty(mx, B, q, A, invA, detc, dy, x0, x1):
-    """True when the ellipse misses the row at offset dy (= my - py) inside [x0, x1)."""
-    if invA > 0:
-        disc = q * A - detc * dy * dy
-        if disc < 0:
-            return True
-        hw = math.sqrt(disc) * invA
-        cen = mx + B * dy * invA
-        return _ceil(cen - hw) > min(x1 - 1, _floor(cen + hw)) or _floor(cen + hw) < x0
-    return False
+        r0, r1, c0, c1 = y0, y1 - 1, x0, x1 - 1
+    if c1 < c0:
+        return 1, 0, 16, 0
+    return r0, r1, (0 if c0 < x0 + 8 else 8), (8 if c1 < x0 + 8 else 16)
 
 
 def make_schedule(tile_cost, nworkers):
@@ -535,9 +531,10 @@ def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, out_feat, out_T,
     nw = wstart.shape[0] - 1
     for w in prange(nw):
         st = np.empty(NPF * TS * TS + TS, np.float32)
+        alive = np.empty(TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
-            tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st)
+            tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st, alive)
 
 
 # Scratch of one tile: flat float32 planes of 256 lanes (row-major 16x16) and the 16
@@ -552,8 +549,8 @@ U16 = np.uint64(16)
 U0 = np.uint64(0)
 
 
-@njit(**_OPTS)
-def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st):
+@njit(fastmath={"contract"}, **_OPTS)
+def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
     Gaussian relative to the tile start (exact in float32).  Each Gaussian is applied to
@@ -578,14 +575,15 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st
             st[F_G + p] = ZERO
             st[F_B + p] = ZERO
             st[F_Z + p] = ZERO
+    # pixels still compositing, per row and in the tile
+    nalive = 0
+    for r in range(TS):
+        alive[r] = max(0, min(x1 - x0, TS)) if y0 + r < y1 else 0
+        nalive += alive[r]
     nev = 0
     for k in range(k0, tile_start[t + 1]):
-        if (k - k0) % 32 == 0 and k > k0:  # whole tile finished?
-            alive = ZERO
-            for p in range(TS * TS):
-                alive = max(alive, st[F_T + np.uint64(p)])
-            if not alive > ZERO:
-                break
+        if nalive <= 0:
+            break
         g = ids[k]
         mx = pack[g, 0]
         my = pack[g, 1]
@@ -601,15 +599,17 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st
         cb = pack[g, 11]
         cz = pack[g, 12]
         kf = np.float32(k - k0)
-        r0, r1 = _rows(my, q, A, invA, detc, y0, y1)
+        r0, r1, h0, h1 = _box(mx, my, pack[g, 13], pack[g, 14], x0, x1, y0, y1)
         for py in range(r0, r1 + 1):
-            dy = my - np.float32(py)
-            if _span_empty(mx, B, q, A, invA, detc, dy, x0, x1):
+            r = py - y0
+            if alive[r] == 0:
                 continue
-            nev += TS
+            dy = my - np.float32(py)
+            nev += h1 - h0
             cdd = C * dy * dy
-            rb = np.uint64((py - y0) * TS)
-            for lu in range(U16):
+            rb = np.uint64(r * TS)
+            nst = 0
+            for lu in range(np.uint64(h0), np.uint64(h1)):
                 p = rb + lu
                 dx = mx - st[F_PX + lu]
                 power = HALF * (A * dx * dx + cdd) + B * dx * dy
@@ -628,6 +628,10 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st
                 st[F_T + p] = Tp * (ONE - cf - sf - sf) + cf * nT
                 Lp = st[F_L + p]
                 st[F_L + p] = Lp + cf * (kf - Lp)
+                nst += np.int32(sf > ZERO)
+            if nst > 0:
+                alive[r] -= nst
+                nalive -= nst
     for py in range(y0, y1):
         for px in range(x0, x1):
             p = np.uint64((py - y0) * TS + (px - x0))
@@ -649,8 +653,10 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, out_T, out_last,
     buf = np.zeros((nw, n, NG), np.float32)
     for w in prange(nw):
         st = np.empty(NPB * TS * TS + TS, np.float32)
+        rowlast = np.empty(TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, st, buf, w)
+            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, st, buf, w,
+                      rowlast)
     out = np.empty((n, NG), np.float32)
     for i in prange(n):
         for j in range(NG):
@@ -666,8 +672,8 @@ NPB = 12  # backward planes: T (running), T final, last, S r g b z, dL/dfeat r g
 B_PX = np.uint64(256 * NPB)
 
 
-@njit(fastmath={"reassoc", "nsz"}, **_OPTS)
-def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, st, buf, w):
+@njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
+def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, st, buf, w, rowlast):
     """One tile, back to front (see the scratch layout above): the transmittance in
     front of each Gaussian is recovered by division, S accumulates the colour behind it.
     The per-Gaussian sums over pixels are reassociated (vector reductions)."""
@@ -714,6 +720,11 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_al
             st[B_S3 + p] = ZERO
     if kmax < 0:
         return
+    for r in range(TS):
+        m = -ONE
+        for l in range(TS):
+            m = max(m, st[B_L + np.uint64(r * TS + l)])
+        rowlast[r] = m
     for k in range(kmax, k0 - 1, -1):
         g = ids[k]
         mx = pack[g, 0]
@@ -742,17 +753,18 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_al
         gz = ZERO
         amx = ZERO
         amy = ZERO
-        r0, r1 = _rows(my, q, A, invA, detc, y0, y1)
+        r0, r1, h0, h1 = _box(mx, my, pack[g, 13], pack[g, 14], x0, x1, y0, y1)
         hit = False
         for py in range(r0, r1 + 1):
-            dy = my - np.float32(py)
-            if _span_empty(mx, B, q, A, invA, detc, dy, x0, x1):
+            r = py - y0
+            if kf > rowlast[r]:  # every pixel of the row stopped before this Gaussian
                 continue
+            dy = my - np.float32(py)
             hit = True
             cdd = C * dy * dy
             hdy2 = HALF * dy * dy
-            rb = np.uint64((py - y0) * TS)
-            for lu in range(U16):
+            rb = np.uint64(r * TS)
+            for lu in range(np.uint64(h0), np.uint64(h1)):
                 p = rb + lu
                 dx = mx - st[B_PX + lu]
                 power = HALF * (A * dx * dx + cdd) + B * dx * dy
