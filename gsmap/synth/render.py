@@ -157,11 +157,13 @@ class CameraRender:
 
 
 def _shade(caster: Caster, h: Hits, idx: np.ndarray, origin: np.ndarray, dirs: np.ndarray, fp: np.ndarray,
-           shadows: bool, actors: ActorScene) -> np.ndarray:
+           shadows: bool, actors: ActorScene) -> tuple[np.ndarray, np.ndarray]:
+    """Lambert-shaded colour [n,3] of hits idx, and their surface key [n]
+    (material, parameter row, instance: equal keys = same surface)."""
     lay = caster.layout
     d = dirs[idx]
     pos = origin[None, :] + d * h.t[idx, None]
-    mat, rows, tex, _ = caster.attributes(h, idx, actors)
+    mat, rows, tex, inst = caster.attributes(h, idx, actors)
     alb = albedo(mat, rows, caster.params, tex, pos, fp, lay)
     n = h.normal[idx]
     flip = np.einsum("ij,ij->i", n, d) > 0
@@ -175,7 +177,8 @@ def _shade(caster: Caster, h: Hits, idx: np.ndarray, origin: np.ndarray, dirs: n
         rays[:, 3:] = sun
         lam[lit[caster.occluded(rays)]] = 0.0
     light = (0.42 + 0.14 * n[:, 2]) + 0.62 * lam
-    return alb * (light[:, None] * np.array([1.0, 0.98, 0.94], F32))
+    key = (rows.astype(np.int64) * 64 + mat) * 65536 + inst + 1
+    return alb * (light[:, None] * np.array([1.0, 0.98, 0.94], F32)), key
 
 
 _RAY_CACHE: dict = {}
@@ -204,24 +207,25 @@ def _make_camera_rays(K: np.ndarray, width: int, height: int, n: int) -> tuple[n
 
 
 def _colour(caster: Caster, actors: ActorScene, rays: np.ndarray, norm: np.ndarray, pix_angle: float,
-            shadows: bool) -> tuple[np.ndarray, Hits]:
+            shadows: bool) -> tuple[np.ndarray, Hits, np.ndarray]:
     """Cast rays [n,6] (camera directions with norms `norm` [n]) and shade them:
-    [n,3] colour (sky where nothing is hit) and the hits."""
+    [n,3] colour (sky where nothing is hit), the hits, and [n] surface keys (-1 = sky)."""
     h = caster.cast(rays, actors)
     dirs = rays[:, 3:]
     fin = np.isfinite(h.t)
     hit = np.nonzero(fin)[0]
     miss = np.nonzero(~fin)[0]
     col = np.empty((len(rays), 3), F32)
+    key = np.full(len(rays), -1, np.int64)
     if len(hit):
         dist = h.t[hit] * norm[hit]
         cos = np.abs(np.einsum("ij,ij->i", dirs[hit], h.normal[hit])) / norm[hit]
         # the footprint of a pixel on the surface: texture detail finer than it is filtered out
         fp = (FOOTPRINT * pix_angle) * dist / np.maximum(cos, 0.15)
-        col[hit] = _shade(caster, h, hit, rays[0, :3], dirs, fp.astype(F32), shadows, actors)
+        col[hit], key[hit] = _shade(caster, h, hit, rays[0, :3], dirs, fp.astype(F32), shadows, actors)
     if len(miss):
         col[miss] = sky(dirs[miss] / norm[miss, None], caster.layout.sun, caster.layout.tex_seed, pix_angle)
-    return col, h
+    return col, h, key
 
 
 FOOTPRINT = 0.5      # pixel footprint used for texture band-limiting, in pixels
@@ -281,24 +285,19 @@ def render_camera(caster: Caster, actors: ActorScene, T_G_cam: np.ndarray, K: np
 
     if adaptive and n > 1:
         ctr = slice(n_sub, n_sub + hw)
-        col_c, h = _colour(caster, actors, rays_of(ctr), norm[ctr], pix_angle, shadows)
-        fin = np.isfinite(h.t)
-        key = np.full(hw, -1, np.int64)
-        k = np.nonzero(fin)[0]
-        if len(k):
-            mat, rows, _, inst = caster.attributes(h, k, actors)
-            key[k] = (rows.astype(np.int64) * 64 + mat) * 65536 + inst + 1
-        edge = np.nonzero(_needs_supersampling(col_c, h, key, rays_of(ctr)[:, 3:], width, height))[0]
+        rays_c = rays_of(ctr)
+        col_c, h, key = _colour(caster, actors, rays_c, norm[ctr], pix_angle, shadows)
+        edge = np.nonzero(_needs_supersampling(col_c, h, key, rays_c[:, 3:], width, height))[0]
         log.debug("supersampled %.0f%% of the pixels", 100.0 * len(edge) / hw)
         rgb = col_c
         if len(edge):
             sub = (np.arange(n * n)[:, None] * hw + edge[None, :]).ravel()
-            col_s, _ = _colour(caster, actors, rays_of(sub), norm[sub], pix_angle, shadows)
+            col_s, _, _ = _colour(caster, actors, rays_of(sub), norm[sub], pix_angle, shadows)
             rgb = col_c.copy()
             rgb[edge] = col_s.reshape(n * n, len(edge), 3).mean(0)
         rgb = rgb.reshape(height, width, 3)
     else:
-        col, h_all = _colour(caster, actors, rays_of(slice(None)), norm, pix_angle, shadows)
+        col, h_all, _ = _colour(caster, actors, rays_of(slice(None)), norm, pix_angle, shadows)
         rgb = col[:n_sub].reshape(n * n, height, width, 3).mean(0)
         h = Hits(h_all.t[n_sub:], h_all.mesh_id[n_sub:], h_all.prim[n_sub:], h_all.uv[n_sub:], h_all.normal[n_sub:])
     depth = h.t.reshape(height, width).astype(F32)
