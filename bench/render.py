@@ -302,11 +302,11 @@ def subprocess_json(code: str, env=None) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small sizes, 3 runs each; results not saved unless --out")
-    ap.add_argument("--reps", type=int, default=None, help="runs per measurement (default 7, quick 3)")
+    ap.add_argument("--reps", type=int, default=None, help="runs per measurement (default 5, quick 3)")
     ap.add_argument("--out", type=Path, default=None, help="where to save the JSON (default bench/results/render.json)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the PyTorch tile baseline")
     args = ap.parse_args(argv)
-    reps = args.reps or (3 if args.quick else 7)
+    reps = args.reps or (3 if args.quick else 5)
     q = args.quick
     N300, N1M = (30_000, 100_000) if q else (300_000, 1_000_000)
     res = {"quick": q, "machine": machine()}

@@ -390,18 +390,18 @@ def radix_argsort_u32(keys):
 
 
 @njit(parallel=True, **_OPTS)
-def bin_gaussians(order, rects, ntx, ntiles, nchunks):
-    """Scatter Gaussians (given in depth order) into per-tile lists, stable, in parallel.
+def bin_gaussians(rects, ntx, ntiles, nchunks):
+    """Scatter Gaussians into per-tile lists, stable, in parallel.  ``rects`` are the tile
+    boxes in depth order; the ids written are depth ranks.
 
     Returns tile_start [ntiles+1] (int64) and isect_ids [M] (int32)."""
-    n = order.shape[0]
+    n = rects.shape[0]
     cnt = np.zeros((nchunks, ntiles), np.int64)
     for c in prange(nchunks):
         lo = c * n // nchunks
         hi = (c + 1) * n // nchunks
         for j in range(lo, hi):
-            g = order[j]
-            x0, x1, y0, y1 = rects[g, 0], rects[g, 1], rects[g, 2], rects[g, 3]
+            x0, x1, y0, y1 = rects[j, 0], rects[j, 1], rects[j, 2], rects[j, 3]
             for ty in range(y0, y1):
                 base = ty * ntx
                 for tx in range(x0, x1):
@@ -420,8 +420,7 @@ def bin_gaussians(order, rects, ntx, ntiles, nchunks):
         lo = c * n // nchunks
         hi = (c + 1) * n // nchunks
         for j in range(lo, hi):
-            g = order[j]
-            x0, x1, y0, y1 = rects[g, 0], rects[g, 1], rects[g, 2], rects[g, 3]
+            x0, x1, y0, y1 = rects[j, 0], rects[j, 1], rects[j, 2], rects[j, 3]
             for ty in range(y0, y1):
                 base = ty * ntx
                 for tx in range(x0, x1):
@@ -432,12 +431,12 @@ def bin_gaussians(order, rects, ntx, ntiles, nchunks):
 
 
 @njit(parallel=True, **_OPTS)
-def pack_gaussians(xy, conic, opac, feat, order, pack):
-    """Fill the packed per-Gaussian rows (see module doc) in depth order: row j holds
-    Gaussian order[j], so tile lists walk the array forwards."""
+def pack_gaussians(xy, conic, opac, feat, pack):
+    """Fill the packed per-Gaussian rows (see module doc), in input order (the caller
+    permutes the rows into depth order so tile lists walk the array forwards)."""
     n = xy.shape[0]
     for j in prange(n):
-        i = order[j]
+        i = j
         A = np.float32(conic[i, 0])
         B = np.float32(conic[i, 1])
         C = np.float32(conic[i, 2])
@@ -445,7 +444,7 @@ def pack_gaussians(xy, conic, opac, feat, order, pack):
         detc = A * C - B * B
         q = np.float32(0.0)
         if o >= ALPHA_THR:
-            q = np.float32(2.0 * math.log(o / ALPHA_THR))
+            q = np.float32(2.0) * np.log(o * np.float32(255.0))
             q = q * np.float32(1.001) + np.float32(0.05)  # margin: superset of alpha >= 1/255
         pack[j, 0] = xy[i, 0]
         pack[j, 1] = xy[i, 1]
@@ -465,12 +464,24 @@ def pack_gaussians(xy, conic, opac, feat, order, pack):
         pack[j, 11] = feat[i, 2]
         pack[j, 12] = feat[i, 3]
         if A > 0 and detc > 0:  # half extents of the ellipse: sqrt(q cov_xx), sqrt(q cov_yy)
-            pack[j, 13] = np.float32(math.sqrt(q * C / detc))
-            pack[j, 14] = np.float32(math.sqrt(q * A / detc))
+            pack[j, 13] = np.sqrt(q * C / detc)
+            pack[j, 14] = np.sqrt(q * A / detc)
         else:
             pack[j, 13] = np.float32(np.inf)
             pack[j, 14] = np.float32(np.inf)
         pack[j, 15] = ZERO
+
+
+@njit(parallel=True, **_OPTS)
+def permute_rows(src, order):
+    """dst[j] = src[order[j]] for a [n, PK] float32 array (parallel row gather)."""
+    n = order.shape[0]
+    dst = np.empty((n, src.shape[1]), np.float32)
+    for j in prange(n):
+        i = order[j]
+        for c in range(src.shape[1]):
+            dst[j, c] = src[i, c]
+    return dst
 
 
 # --------------------------------------------------------------------------- compositing
@@ -549,7 +560,7 @@ U16 = np.uint64(16)
 U0 = np.uint64(0)
 
 
-@njit(fastmath={"contract"}, **_OPTS)
+@njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
 def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
@@ -608,7 +619,7 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st
             nev += h1 - h0
             cdd = C * dy * dy
             rb = np.uint64(r * TS)
-            nst = 0
+            nst = ZERO
             for lu in range(np.uint64(h0), np.uint64(h1)):
                 p = rb + lu
                 dx = mx - st[F_PX + lu]
@@ -628,10 +639,11 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st
                 st[F_T + p] = Tp * (ONE - cf - sf - sf) + cf * nT
                 Lp = st[F_L + p]
                 st[F_L + p] = Lp + cf * (kf - Lp)
-                nst += np.int32(sf > ZERO)
-            if nst > 0:
-                alive[r] -= nst
-                nalive -= nst
+                nst += sf
+            if nst > ZERO:
+                ns = np.int64(nst)
+                alive[r] -= ns
+                nalive -= ns
     for py in range(y0, y1):
         for px in range(x0, x1):
             p = np.uint64((py - y0) * TS + (px - x0))

@@ -43,7 +43,7 @@ class _Binning:
             K.tile_rects(xy, radii, self.ntx, self.nty, rects, counts)
             keys = np.ascontiguousarray(depth, dtype=np.float32).view(np.uint32)  # depth > 0: bits are monotone
             self.order = K.radix_argsort_u32(keys)
-            self.tile_start, self.ids = K.bin_gaussians(self.order, rects, self.ntx, ntiles, nw * 4)
+            self.tile_start, self.ids = K.bin_gaussians(rects[self.order], self.ntx, ntiles, nw * 4)
         else:
             self.order = np.zeros(0, np.int32)
             self.tile_start = np.zeros(ntiles + 1, np.int64)
@@ -65,9 +65,11 @@ def _composite_fwd(b: _Binning, pack: np.ndarray):
 
 
 def _pack(xy, conic, opac, feat, order) -> np.ndarray:
+    """Packed rows (see _kernels) in depth order (one 64-byte row gather)."""
     pack = np.empty((xy.shape[0], K.PK), np.float32)
     if xy.shape[0]:
-        K.pack_gaussians(xy, conic, opac, feat, order, pack)
+        K.pack_gaussians(xy, conic, opac, feat, pack)
+        pack = K.permute_rows(pack, order)
     return pack
 
 
