@@ -21,7 +21,7 @@ class LocateConfig(Config):
     min_inlier_ratio: float = 0.15     # inliers / lifted matches below this -> failed
     min_spread: float = 0.08           # inlier bounding-box area / image area below this -> failed
     max_pos_std_m: float = 0.25        # 1-sigma position uncertainty above this -> failed
-    max_jump_m: float = 0.5            # last iteration moved more than this -> unstable -> failed
+    max_jump_m: float = 0.05           # not converged and the last iteration moved more -> unstable -> failed
     render_scale: float = 1.0          # render-and-refine resolution relative to the query
     weights: str | None = None         # folder with third-party weights (superpoint+superglue)
 

@@ -237,21 +237,21 @@ class LocateSession:
             timer.add("load_anchor", t0)
             est = self._solve(fq, fa, depth_a, np.asarray(a.K), np.asarray(a.T_world_cam), K, size_q, timer)
             result["retrieved"].append({"anchor": a.name, "score": float(score), "matches": est.matches,
-                                        "inliers": est.inliers})
+                                        "inliers": est.inliers, "note": est.reason})
             if est.T_cam_world is not None and (best is None or est.inliers > best.inliers):
                 best, best_anchor = est, a.name
             if best is not None and best.inliers >= cfg.early_accept_inliers:
                 break
         if best is None:
-            reasons = "; ".join(sorted({r["anchor"] + ": no pose" for r in result["retrieved"]}))[:200]
-            return self._finish(result, timer, t_start, reason=f"no retrieved anchor gave a pose ({reasons})")
+            notes = sorted({r["note"] or "no pose" for r in result["retrieved"]})
+            return self._finish(result, timer, t_start,
+                                reason=f"no retrieved anchor gave a pose ({'; '.join(notes)[:240]})")
         result["iterations"].append(self._row(0, f"anchor:{best_anchor}", best, None))
 
         # Render-and-refine.
-        T = best.T_cam_world
-        current = best
+        T, current = best.T_cam_world, best
         converged = cfg.max_iters == 0   # single-shot: the anchor PnP is the answer
-        last_delta = (np.inf, np.inf)
+        refined: list[tuple[np.ndarray, _Estimate, tuple[float, float]]] = []
         for it in range(1, cfg.max_iters + 1):
             rgb, depth, K_r = self._render(T, K, size_q, timer)
             t0 = time.perf_counter()
@@ -260,19 +260,32 @@ class LocateSession:
             est = self._solve(fq, fr, depth, K_r, invert_T(T), K, size_q, timer, init_T_cam_world=T)
             if est.T_cam_world is None:
                 result["iterations"].append(self._row(it, "render", est, None))
-                break  # keep the previous estimate; it is checked below
-            last_delta = pose_delta(est.T_cam_world, T)
-            result["iterations"].append(self._row(it, "render", est, last_delta))
+                break  # keep what the earlier iterations found; it is checked below
+            delta = pose_delta(est.T_cam_world, T)
+            result["iterations"].append(self._row(it, "render", est, delta))
+            refined.append((est.T_cam_world, est, delta))
             T, current = est.T_cam_world, est
-            if last_delta[0] <= cfg.tol_cm / 100.0 and last_delta[1] <= cfg.tol_deg:
+            if delta[0] <= cfg.tol_cm / 100.0 and delta[1] <= cfg.tol_deg:
                 converged = True
                 break
+            # Moving further away twice in a row: the loop diverges; stop rendering.
+            if len(refined) >= 3 and refined[-1][2][0] > refined[-2][2][0] > refined[-3][2][0]:
+                break
 
-        reason = self._check(current, size_q)
-        if reason is None and not converged and last_delta[0] > cfg.max_jump_m:
-            reason = f"unstable: the last iteration moved the camera by {100 * last_delta[0]:.1f} cm"
-        if reason is None and not converged and len(result["iterations"]) <= 1:
-            reason = "render-and-refine found no consistent pose"
+        reason = None
+        if not converged:
+            if not refined and cfg.max_iters > 0:
+                reason = "render-and-refine found no consistent pose"
+            elif refined:
+                last_move = refined[-1][2][0]
+                if last_move > cfg.max_jump_m:
+                    reason = (f"unstable: not converged after {len(refined)} iterations, the last one moved "
+                              f"the camera by {100 * last_move:.1f} cm")
+                else:
+                    # Not within tolerance yet but settled: the best-supported iterate.
+                    T, current, _ = max(refined, key=lambda r: r[1].inliers)
+        if reason is None:
+            reason = self._check(current, size_q)
         result["converged"] = converged
         if reason is not None:
             return self._finish(result, timer, t_start, reason=reason)
