@@ -25,9 +25,13 @@ def verbosity(f: Callable) -> Callable:
         _VERBOSE["on"] = verbose
         level = logging.DEBUG if verbose else (logging.ERROR if quiet else logging.INFO)
         logging.basicConfig(level=level, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s", force=True)
+        for noisy in ("faiss", "faiss.loader", "numba", "matplotlib", "PIL"):
+            logging.getLogger(noisy).setLevel(logging.WARNING)
+        import os
+
         from gsmap import progress
 
-        progress.set_enabled(not quiet)
+        progress.set_enabled(not quiet and not os.environ.get("GSMAP_NO_PROGRESS"))
         return f(*args, **kwargs)
 
     return wrapper
