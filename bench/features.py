@@ -134,6 +134,30 @@ def run_pipeline(name, drive, pairs, scale, max_error_px, depth_scale=1.0):
     }
 
 
+def time_pipeline(name, drive, scale, reps=3, pair=(10, 13)):
+    """min-of-reps wall time of extract and match on one pair: robust to other jobs on shared cores."""
+    ex, matcher = get_pipeline(name)
+    w, h = int(round(drive.width * scale)), int(round(drive.height * scale))
+    ims = []
+    for i in pair:
+        im = read_rgb(drive.frames[i].image_path)
+        ims.append(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) if scale != 1.0 else im)
+    f0 = ex.extract(ims[0])
+    te, tm = [], []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        f1 = ex.extract(ims[1])
+        t1 = time.perf_counter()
+        matcher.match(f0, f1)
+        t2 = time.perf_counter()
+        te.append(t1 - t0)
+        tm.append(t2 - t1)
+    return {"pipeline": name, "scale": scale, "image_size": [w, h], "keypoints": len(f1),
+            "extract_ms_min": 1e3 * min(te), "match_ms_min": 1e3 * min(tm),
+            "extract_ms_median": 1e3 * float(np.median(te)), "match_ms_median": 1e3 * float(np.median(tm)),
+            "loadavg_1min": os.getloadavg()[0]}
+
+
 def machine() -> dict:
     import torch
 
@@ -146,32 +170,53 @@ def machine() -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pairs", type=int, default=24)
+    ap.add_argument("--limit", default="xfeat+lighterglue:12,aliked+lightglue:12,disk+lightglue:6",
+                    help="fewer pairs for slow pipelines (name:n,...), to keep the run to minutes on 2 shared cores")
     ap.add_argument("--pipelines", default="sift+nn,orb+bf,xfeat+mnn,xfeat+lighterglue,aliked+lightglue,disk+lightglue")
     ap.add_argument("--scale", type=float, nargs="+", default=[1.0, 0.5])
     ap.add_argument("--max-error-px", type=float, default=3.0)
     ap.add_argument("--depth-scale", type=float, default=1.0,
                     help="multiply the LiDAR depth (diagnostic: 0.97 removes the ~3%% scale disagreement "
                          "between this drive's LiDAR depth and its poses)")
+    ap.add_argument("--timing-only", action="store_true",
+                    help="only time extract + match (min of 3) and merge them into --out under 'timing'")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "features.json")
     args = ap.parse_args()
     if not DRIVE.is_dir():
         print(json.dumps({"skipped": f"{DRIVE} not found"}))
         return
     drive = read_drive(DRIVE)
+    if args.timing_only:
+        timing = [time_pipeline(n, drive, s) for s in args.scale for n in args.pipelines.split(",")]
+        out = json.loads(args.out.read_text()) if args.out.is_file() else {"bench": "features"}
+        out["timing"] = timing
+        out["timing_machine"] = machine()
+        atomic_write_json(args.out, out)
+        print(json.dumps({"timing": timing, "machine": out["timing_machine"]}, indent=1))
+        return
     pairs = make_pairs(len(drive), args.pairs)
+    limit = {k: int(v) for k, v in (x.split(":") for x in args.limit.split(",") if x)}
+    old = json.loads(args.out.read_text()) if args.out.is_file() else {}
     results = []
     for scale in args.scale:
         for name in args.pipelines.split(","):
             if name not in available_pipelines():
                 raise SystemExit(f"unknown pipeline {name}")
             print(f"[{name} @ {scale}]", file=sys.stderr)
-            results.append(run_pipeline(name, drive, pairs, scale, args.max_error_px, args.depth_scale))
-    summary = [{k: v for k, v in r.items() if k != "rows"} for r in results]
-    out = {"bench": "features", "drive": "kitti_raw/2011_09_26/2011_09_26_drive_traffic_sync",
-           "anchor_depth": "own Velodyne scan, projected, z-buffered (sparse)",
-           "pairs": pairs, "max_error_px": args.max_error_px, "summary": summary, "details": results,
-           "machine": machine()}
-    atomic_write_json(args.out, out)
+            results.append(run_pipeline(name, drive, pairs[: limit.get(name, len(pairs))], scale,
+                                        args.max_error_px, args.depth_scale))
+            # keep earlier results of other (pipeline, scale, depth_scale) runs in the same file
+            key = lambda r: (r["pipeline"], r["scale"], r.get("depth_scale", 1.0))  # noqa: E731
+            mine = {key(r) for r in results}
+            merged = [r for r in old.get("details", []) if key(r) not in mine] + results
+            summary = [{k: v for k, v in r.items() if k != "rows"} for r in merged]
+            out = {"bench": "features", "drive": "kitti_raw/2011_09_26/2011_09_26_drive_traffic_sync",
+                   "anchor_depth": "own Velodyne scan, projected, z-buffered (sparse)",
+                   "pairs": pairs, "max_error_px": args.max_error_px, "summary": summary, "details": merged,
+                   "machine": machine()}
+            if "timing" in old:
+                out["timing"], out["timing_machine"] = old["timing"], old.get("timing_machine")
+            atomic_write_json(args.out, out)     # after every pipeline: a long run keeps what it measured
     print(json.dumps({"summary": summary, "machine": out["machine"]}, indent=1))
 
 

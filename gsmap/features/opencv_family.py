@@ -14,7 +14,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from gsmap.features.base import Features, Matches, check_image, to_gray
+from gsmap.features.base import Features, Matches, check_image, resize_for_network, scale_keypoints_back, to_gray
 
 SIFT_OFFSET_PX = 0.25   # OpenCV SIFT bias from its doubled first octave
 
@@ -27,16 +27,22 @@ def _gray_u8(image: np.ndarray) -> np.ndarray:
 class SiftExtractor:
     """OpenCV SIFT; RootSIFT descriptors (L1-normalise, square root) by default."""
 
-    def __init__(self, max_keypoints: int | None = 4096, rootsift: bool = True, contrast_threshold: float = 0.04):
+    def __init__(self, max_keypoints: int | None = 4096, rootsift: bool = True, contrast_threshold: float = 0.04,
+                 max_side: int | None = None):
         self.name = "sift"
         self.max_keypoints = max_keypoints
         self.rootsift = rootsift
+        self.max_side = max_side
+        self.config = {"max_keypoints": max_keypoints, "rootsift": rootsift,
+                       "contrast_threshold": contrast_threshold, "max_side": max_side}
         self._sift = cv2.SIFT_create(nfeatures=max_keypoints or 0, contrastThreshold=contrast_threshold)
 
     def extract(self, image: np.ndarray) -> Features:
-        gray = _gray_u8(image)
+        image = check_image(image)
+        h, w = image.shape[:2]
+        small, scale = resize_for_network(image, self.max_side)
+        gray = _gray_u8(small)
         kps, desc = self._sift.detectAndCompute(gray, None)
-        h, w = gray.shape
         if not kps:
             return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.zeros(0), (w, h))
         if self.max_keypoints is not None and len(kps) > self.max_keypoints:
@@ -44,7 +50,7 @@ class SiftExtractor:
             order = np.argsort([-k.response for k in kps], kind="stable")[: self.max_keypoints]
             kps = [kps[i] for i in order]
             desc = desc[order]
-        kp = np.array([k.pt for k in kps], np.float32) - SIFT_OFFSET_PX
+        kp = scale_keypoints_back(np.array([k.pt for k in kps], np.float32) - SIFT_OFFSET_PX, scale)
         scores = np.array([k.response for k in kps], np.float32)
         desc = desc.astype(np.float32)
         if self.rootsift:
@@ -64,6 +70,7 @@ class RatioMatcher:
         self.name = "nn"
         self.ratio = ratio
         self.mutual = mutual
+        self.config = {"ratio": ratio, "mutual": mutual}
         self._bf = cv2.BFMatcher(cv2.NORM_L2)
 
     def match(self, f0: Features, f1: Features) -> Matches:
@@ -103,19 +110,26 @@ def orb_to_gsmap(pt: np.ndarray, level: np.ndarray, scale_factor: float, w: int,
 class OrbExtractor:
     """OpenCV ORB (FAST + rBRIEF), 8-level pyramid at scale 1.2."""
 
-    def __init__(self, max_keypoints: int | None = 4096, scale_factor: float = 1.2, n_levels: int = 8):
+    def __init__(self, max_keypoints: int | None = 4096, scale_factor: float = 1.2, n_levels: int = 8,
+                 max_side: int | None = None):
         self.name = "orb"
         self.scale_factor = scale_factor
+        self.max_side = max_side
+        self.config = {"max_keypoints": max_keypoints, "scale_factor": scale_factor, "n_levels": n_levels,
+                       "max_side": max_side}
         self._orb = cv2.ORB_create(nfeatures=max_keypoints or 4096, scaleFactor=scale_factor, nlevels=n_levels)
 
     def extract(self, image: np.ndarray) -> Features:
-        gray = _gray_u8(image)
+        image = check_image(image)
+        h, w = image.shape[:2]
+        small, scale = resize_for_network(image, self.max_side)
+        gray = _gray_u8(small)
         kps, desc = self._orb.detectAndCompute(gray, None)
-        h, w = gray.shape
         if not kps:
             return Features(np.zeros((0, 2)), np.zeros((0, 32), np.uint8), np.zeros(0), (w, h))
         kp = orb_to_gsmap(np.array([k.pt for k in kps], np.float64), np.array([k.octave for k in kps]),
-                          self.scale_factor, w, h)
+                          self.scale_factor, gray.shape[1], gray.shape[0])
+        kp = scale_keypoints_back(kp, scale)
         scores = np.array([k.response for k in kps], np.float32)
         return Features(kp, desc.astype(np.uint8), scores, (w, h))
 
@@ -126,6 +140,7 @@ class HammingMatcher:
     def __init__(self, max_distance: int = 64):
         self.name = "bf"
         self.max_distance = max_distance
+        self.config = {"max_distance": max_distance, "cross_check": True}
         self._bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
 
     def match(self, f0: Features, f1: Features) -> Matches:

@@ -65,3 +65,18 @@ def test_resize_and_scale_back_keep_a_blob_in_place(max_side, multiple):
     c = np.array([[np.sum(g * su) / g.sum(), np.sum(g * sv) / g.sum()]])
     back = scale_keypoints_back(c, scale)
     assert np.allclose(back, [[u0, v0]], atol=0.05), back
+
+
+@pytest.mark.parametrize("make", [lambda: SiftExtractor(1024, max_side=240), lambda: OrbExtractor(2048, max_side=240)])
+def test_opencv_detectors_on_a_downscaled_copy_map_back(make_texture, make):
+    # image 480x320 seen at 240x160: full-image keypoints = 2 x small-image keypoints + 0.5
+    small = make_texture(160, 240, seed=12)
+    big = cv2.resize(small, (480, 320), interpolation=cv2.INTER_LINEAR)
+    fb = make().extract(big)
+    ex_small = make()
+    ex_small.max_side = None
+    fs = ex_small.extract(small)
+    d, j = cKDTree(fb.keypoints).query(2 * fs.keypoints + 0.5)
+    ok = d < 1.0
+    assert ok.mean() > 0.5 and fb.image_size == (480, 320)
+    assert np.all(np.abs(np.median(fb.keypoints[j[ok]] - (2 * fs.keypoints[ok] + 0.5), axis=0)) < 0.1)
