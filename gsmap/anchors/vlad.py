@@ -7,15 +7,11 @@ intra-normalised (each centroid's block to unit L2, so bursts of similar
 features, e.g. a repeated facade, cannot dominate), power-normalised (signed
 square root) and L2-normalised. Optional PCA-whitening (Jégou & Chum 2012)
 projects to fewer dimensions with equalised variances and L2-normalises again.
-
-A tiny-image descriptor (downsampled grey image, zero mean, unit norm) is the
-fallback for images with too few local features.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 
@@ -132,18 +128,3 @@ def vlad(descriptors: np.ndarray, codebook: VladCodebook) -> np.ndarray:
             return np.zeros(codebook.dim, np.float32)
         v = apply_pca(v, codebook.pca_mean, codebook.pca_proj)
     return v
-
-
-def tiny_image(rgb: np.ndarray, size: tuple[int, int] = (32, 8)) -> np.ndarray:
-    """Downsampled grey image (width x height) -> zero-mean, unit-norm vector [w*h] float32.
-
-    Blurred before sampling (INTER_AREA) so it only sees the coarse layout
-    (sky line, road, facades), which survives the render-vs-photo gap.
-    """
-    img = np.asarray(rgb, np.float32)
-    if img.ndim == 3:
-        img = img[..., 0] * 0.299 + img[..., 1] * 0.587 + img[..., 2] * 0.114
-    small = cv2.resize(img, size, interpolation=cv2.INTER_AREA).reshape(-1).astype(np.float64)
-    small -= small.mean()
-    n = np.linalg.norm(small)
-    return (small / n if n > 1e-9 else small).astype(np.float32)

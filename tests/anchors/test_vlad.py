@@ -1,9 +1,9 @@
-"""VLAD: normalisation, determinism, discrimination, PCA-whitening; tiny images."""
+"""VLAD: normalisation, determinism, discrimination, PCA-whitening."""
 import numpy as np
 import pytest
 
 from gsmap.anchors.vlad import (
-    VladCodebook, apply_pca, fit_codebook, fit_pca_whitening, tiny_image, vlad, vlad_raw,
+    VladCodebook, apply_pca, fit_codebook, fit_pca_whitening, vlad, vlad_raw,
 )
 
 
@@ -76,12 +76,3 @@ def test_binary_descriptors_are_unpacked():
     cb = fit_codebook([d], k=4)
     assert cb.centroids.shape == (4, 256)
     assert np.linalg.norm(vlad(d, cb)) == pytest.approx(1.0, abs=1e-5)
-
-
-def test_tiny_image_is_zero_mean_unit_norm_and_brightness_invariant():
-    rng = np.random.default_rng(3)
-    img = rng.random((40, 120, 3)).astype(np.float32)
-    t = tiny_image(img)
-    assert t.shape == (32 * 8,)
-    assert abs(t.mean()) < 1e-5 and np.linalg.norm(t) == pytest.approx(1.0, abs=1e-5)
-    assert np.allclose(tiny_image(np.clip(img * 0.5 + 0.1, 0, 1)), t, atol=1e-4)
