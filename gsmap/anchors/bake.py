@@ -169,35 +169,53 @@ def _bake_locked(map_data, out: Path, cfg: AnchorConfig, poses: list[AnchorPose]
         extractor, _matcher = get_pipeline(p, max_keypoints=cfg.max_keypoints)
         extractors[ex] = extractor
 
-    rendered = 0
-    extracted = 0
-    with progress.bar(total=len(poses), desc="bake anchors", unit="anchor") as pbar:
+    counts = {"rendered": 0, "extracted": 0}
+
+    def finish(a: AnchorPose, files: dict, rendered: tuple | None) -> None:
+        """Files and features of one anchor (a worker thread: overlaps the next render)."""
+        rgb_q = None
+        if rendered is not None:
+            rgb_q, depth, alpha = rendered
+            write_rgb(files["rgb"], rgb_q)
+            write_depth_exr(files["depth"], depth)
+            _write_alpha(files["alpha"], alpha)
+        for ex, extractor in extractors.items():
+            staged = out / STAGING / ex / f"{a.name}.safetensors"
+            if a.name in final_names[ex] or staged.is_file():
+                continue
+            if rgb_q is None:
+                rgb_q = read_rgb(files["rgb"])
+            write_staged(staged, extractor.extract(rgb_q))
+            counts["extracted"] += 1
+
+    # One worker: the extractors are not shared between threads, and at most
+    # two anchors are in memory. A failure (or kill) leaves only whole files.
+    from concurrent.futures import ThreadPoolExecutor
+
+    with progress.bar(total=len(poses), desc="bake anchors", unit="anchor") as pbar, \
+            ThreadPoolExecutor(max_workers=1) as pool:
+        pending = None
         for a in poses:
             files = {k: out / _rel(k, a.name) for k in ("rgb", "depth", "alpha")}
-            need_render = rerender_all or not all(f.is_file() for f in files.values())
-            rgb_q = None
-            if need_render:
+            rendered = None
+            if rerender_all or not all(f.is_file() for f in files.values()):
                 rgb, depth, alpha = render_static_rgbd(
                     map_data, K, invert_T(a.T_world_cam), width, height,
                     with_dynamic_frame=a.source_frame if cfg.with_dynamic else None,
                     alpha_threshold=cfg.alpha_threshold, backend=cfg.backend)
-                rgb_q = _quantise(rgb)
-                write_rgb(files["rgb"], rgb_q)
-                write_depth_exr(files["depth"], depth)
-                _write_alpha(files["alpha"], alpha)
-                rendered += 1
+                rendered = (_quantise(rgb), depth, alpha)
+                counts["rendered"] += 1
                 for ex in pipelines:  # features of a re-rendered anchor are stale
                     final_names[ex].discard(a.name)
                     (out / STAGING / ex / f"{a.name}.safetensors").unlink(missing_ok=True)
-            for ex, extractor in extractors.items():
-                staged = out / STAGING / ex / f"{a.name}.safetensors"
-                if a.name in final_names[ex] or staged.is_file():
-                    continue
-                if rgb_q is None:
-                    rgb_q = read_rgb(files["rgb"])
-                write_staged(staged, extractor.extract(rgb_q))
-                extracted += 1
+            if pending is not None:
+                pending.result()
+                pbar.update(1)
+            pending = pool.submit(finish, a, files, rendered)
+        if pending is not None:
+            pending.result()
             pbar.update(1)
+    rendered, extracted = counts["rendered"], counts["extracted"]
     log.info("rendered %d anchors, extracted %d feature sets (%d anchors in all)", rendered, extracted, len(poses))
 
     names = [a.name for a in poses]
