@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 
 import llvmlite.ir as llir
-import numba
 import numpy as np
 from numba import njit, prange, types
 from numba.core.extending import intrinsic

@@ -1,10 +1,10 @@
-"""CPU backend: torch projection (autograd) + numba tile compositing (forward/backward).
+"""CPU backend: numba projection (with its VJP) + numba tile compositing (forward/backward).
 
 Pipeline of one call:
-  1. numba projection of all N Gaussians (detached): depth, radii, visibility;
-  2. the visible subset is projected again in torch when a gradient is needed
-     (gradients w.r.t. means, quats, scales, opacities, colours/SH and T_cam_world come
-     from autograd), otherwise the numba values are used directly;
+  1. numba projection of all N Gaussians (float64 inside): depth, radii, conics, culling;
+  2. when a gradient is needed, the visible subset goes through ProjectGaussians, whose
+     backward is the numba VJP of the projection (means, quats, scales, opacities,
+     T_cam_world); SH colours are evaluated in torch (autograd);
   3. binning: tile box per Gaussian, one stable radix sort by depth, one parallel
      stable scatter into per-tile lists (so every tile list is depth ordered);
   4. numba compositing of rgb + z (4 channels) per tile, statically balanced over the
@@ -22,7 +22,7 @@ from torch import Tensor
 
 from . import _kernels as K
 from .sh import gaussian_rgb
-from .types import EPS2D, TILE_SIZE, Camera, Gaussians, Render, infer_sh_degree
+from .types import TILE_SIZE, Camera, Gaussians, Render, infer_sh_degree
 
 
 class _Binning:
@@ -158,55 +158,6 @@ class ProjectGaussians(torch.autograd.Function):
         ctx.inputs = None
         f = lambda a: torch.from_numpy(a).float()  # noqa: E731
         return f(g_m), f(g_q), f(g_s), f(g_o), gT, None, None
-
-
-def project_torch(means, quats, scales, opacities, T_cam_world, Kmat, W, H, mode):
-    """Differentiable EWA projection (elementwise form) of the given (visible) Gaussians.
-
-    Returns means2d [n,2], conics [n,3] (A, B, C), effective opacities [n], z [n]."""
-    R = T_cam_world[:3, :3]
-    t = T_cam_world[:3, 3]
-    fx, fy, cx, cy = (float(v) for v in (Kmat[0, 0], Kmat[1, 1], Kmat[0, 2], Kmat[1, 2]))
-    p = means @ R.T + t
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    q = quats / quats.norm(dim=-1, keepdim=True)
-    qw, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    Rq = torch.stack(
-        [
-            1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
-            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
-            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy),
-        ],
-        dim=-1,
-    ).view(-1, 3, 3)
-    M = Rq * scales[:, None, :]  # Rq @ diag(s)
-    # Wt[n] = (R @ M[n])^T as one GEMM
-    Wt = (M.transpose(1, 2).reshape(-1, 3) @ R.T).view(-1, 3, 3)
-    w0, w1, w2 = Wt[:, :, 0], Wt[:, :, 1], Wt[:, :, 2]  # rows of R @ M
-    tanx, tany = 0.5 * W / fx, 0.5 * H / fy
-    lxp = (W - (cx + 0.5)) / fx + 0.3 * tanx
-    lxn = (cx + 0.5) / fx + 0.3 * tanx
-    lyp = (H - (cy + 0.5)) / fy + 0.3 * tany
-    lyn = (cy + 0.5) / fy + 0.3 * tany
-    rz = 1.0 / z
-    tx = z * torch.clamp(x * rz, -lxn, lxp)
-    ty = z * torch.clamp(y * rz, -lyn, lyp)
-    rz2 = rz * rz
-    a = (fx * rz)[:, None] * w0 - (fx * tx * rz2)[:, None] * w2
-    b = (fy * rz)[:, None] * w1 - (fy * ty * rz2)[:, None] * w2
-    c00 = (a * a).sum(-1)
-    c01 = (a * b).sum(-1)
-    c11 = (b * b).sum(-1)
-    c00b = c00 + EPS2D
-    c11b = c11 + EPS2D
-    det = c00b * c11b - c01 * c01
-    inv_det = 1.0 / det
-    conics = torch.stack([c11b * inv_det, -c01 * inv_det, c00b * inv_det], -1)
-    means2d = torch.stack([fx * x * rz + cx, fy * y * rz + cy], -1)
-    if mode == "antialiased":
-        det_orig = c00 * c11 - c01 * c01
-        opacities = opacities * torch.sqrt(torch.clamp(det_orig / det, min=0.0))
-    return means2d, conics, opacities, z
 
 
 def rasterize_cpu(

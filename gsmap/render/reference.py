@@ -18,7 +18,6 @@ Pixel (u, v) centres sit at integer coordinates, the convention of K.
 
 from __future__ import annotations
 
-import math
 from typing import Optional
 
 import torch

@@ -36,6 +36,7 @@ def test_default_strategy_step(absgrad):
         gs = Gaussians(params["means"], params["quats"], torch.exp(params["scales"]),
                        torch.sigmoid(params["opacities"]), params["colors"])
         r = rasterize(gs, cam, backend="cpu")
+        r.means2d.retain_grad()  # Render.means2d [N,2] and info["means2d"] [1,N,2] share the grad
         strat.step_pre_backward(params, opts, state, step, r.info)
         loss = (r.rgb - 0.5).abs().mean() + 0.01 * r.depth.mean()
         loss.backward()
@@ -46,7 +47,7 @@ def test_default_strategy_step(absgrad):
             vis = r.radii > 0
             assert grad[0, vis].abs().sum() > 0 and torch.all(grad[0, ~vis] == 0)
             if not absgrad:
-                torch.testing.assert_close(grad[0], r.means2d.grad if r.means2d.grad is not None else grad[0])
+                torch.testing.assert_close(grad[0], r.means2d.grad)
         strat.step_post_backward(params, opts, state, step, r.info, packed=False)
         if step == 0:
             assert state["grad2d"].shape == (n0,) and (state["count"] > 0).sum() == (r.radii > 0).sum()
