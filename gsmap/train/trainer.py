@@ -142,8 +142,9 @@ def build_map(drive_path, map_dir: Path, config: BuildConfig, *, resume: bool = 
     map_dir = Path(map_dir)
     if (map_dir / "map.json").exists() and not (resume or overwrite):
         raise InputError("folder already holds a map", map_dir, "pass --overwrite to rebuild it or --resume to continue")
+    drive = _load_drive(drive_path)      # bad input fails before MAP is created
     with map_lock(map_dir):
-        _build(drive_path, map_dir, config, resume, preset)
+        _build(drive, map_dir, config, resume, preset)
     return map_dir
 
 

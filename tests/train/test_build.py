@@ -174,3 +174,23 @@ def test_from_map_renders_like_the_trained_graph(tiny_map, tiny_drive):
     w = rigid.world(1.0).means.detach()
     assert any(torch.allclose(gs["means"][i:i + len(w)], w, atol=1e-4) for i in range(0, len(gs["means"]) - len(w) + 1, len(w))) \
         or bool(torch.isclose(gs["means"][-len(w):], w, atol=1e-4).all())
+
+
+def test_cli_bad_drive_is_exit_2_and_creates_nothing(tmp_path, capsys):
+    from gsmap_cli.common import run_guarded
+    from gsmap_cli.main import cli
+
+    rc = run_guarded(cli, ["build", str(tmp_path / "no_such_drive"), "-o", str(tmp_path / "M"), "--quiet"])
+    assert rc == 2
+    assert "no_such_drive" in capsys.readouterr().err
+    assert not (tmp_path / "M").exists()
+
+
+def test_cli_render(tiny_map, tmp_path, capsys):
+    from gsmap_cli.common import run_guarded
+    from gsmap_cli.main import cli
+
+    rc = run_guarded(cli, ["render", str(tiny_map), "--frame", "6", "--static", "-o", str(tmp_path / "r.png"), "--quiet"])
+    assert rc == 0 and (tmp_path / "r_depth.exr").is_file()
+    rc = run_guarded(cli, ["render", str(tiny_map), "--frame", "99", "-o", str(tmp_path / "x.png"), "--quiet"])
+    assert rc == 2 and "outside the map's frames" in capsys.readouterr().err
