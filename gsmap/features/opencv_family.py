@@ -71,26 +71,38 @@ class RatioMatcher:
         self.ratio = ratio
         self.mutual = mutual
         self.config = {"ratio": ratio, "mutual": mutual}
-        self._bf = cv2.BFMatcher(cv2.NORM_L2)
 
     def match(self, f0: Features, f1: Features) -> Matches:
         if len(f0) < 2 or len(f1) < 2:
             return Matches.empty()
-        d0 = np.ascontiguousarray(f0.descriptors, np.float32)
-        d1 = np.ascontiguousarray(f1.descriptors, np.float32)
-        knn = self._bf.knnMatch(d0, d1, k=2)
-        q = np.array([m[0].queryIdx for m in knn if len(m) == 2], np.int64)
-        t = np.array([m[0].trainIdx for m in knn if len(m) == 2], np.int64)
-        dist = np.array([[m[0].distance, m[1].distance] for m in knn if len(m) == 2], np.float64).reshape(-1, 2)
+        import torch
+
+        # One matrix product for all squared distances (BLAS, all cores) instead of
+        # OpenCV's brute-force loops: ~4x faster at 4096 x 4096 SIFT descriptors.
+        d0 = torch.from_numpy(np.ascontiguousarray(f0.descriptors, np.float32))
+        d1 = torch.from_numpy(np.ascontiguousarray(f1.descriptors, np.float32))
+        with torch.no_grad():
+            # |a-b|^2 = |a|^2 + |b|^2 - 2ab: per row, ranking by ab - |b|^2/2 suffices, so
+            # one in-place broadcast and a reduction along contiguous memory per direction.
+            n0 = (d0 * d0).sum(1)
+            n1 = (d1 * d1).sum(1)
+            S = d0 @ d1.T
+            S.sub_(0.5 * n1[None, :])
+            top, idx = torch.topk(S, 2, dim=1)
+            vals = (n0[:, None] - 2.0 * top).clamp_(min=0.0)
+            back = None
+            if self.mutual:
+                S = d1 @ d0.T
+                S.sub_(0.5 * n0[None, :])
+                back = S.argmax(dim=1)
+        dist = vals.double().sqrt().numpy()
+        q = np.arange(len(f0), dtype=np.int64)
+        t = idx[:, 0].numpy().astype(np.int64)
         ratio = dist[:, 0] / np.maximum(dist[:, 1], 1e-12)
         ok = ratio < self.ratio
         if self.mutual:
-            back = self._bf.match(d1, d0)
-            nn10 = np.full(len(f1), -1, np.int64)
-            for m in back:
-                nn10[m.queryIdx] = m.trainIdx
-            ok &= nn10[t] == q
-        return Matches(q[ok], t[ok], 1.0 - ratio[ok])
+            ok &= back.numpy()[t] == q
+        return Matches(q[ok], t[ok], (1.0 - ratio[ok]).astype(np.float32))
 
 
 def orb_to_gsmap(pt: np.ndarray, level: np.ndarray, scale_factor: float, w: int, h: int) -> np.ndarray:
