@@ -175,6 +175,16 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
     downscales = sorted({int(d) for _, d in cfg.res_schedule} | {1})
 
     ckpt_path = ck.latest_checkpoint(map_dir) if resume else None
+    if resume and ckpt_path is None and (map_dir / "map.json").is_file():
+        # A finished build (its checkpoints are removed at the end): nothing to do,
+        # unless the settings differ.
+        old = json.loads((map_dir / "map.json").read_text()).get("config", {})
+        diff = sorted(k for k, v in cfg.to_dict().items() if k not in RESUMABLE_KEYS and old.get(k) != v)
+        if diff:
+            raise InputError(f"cannot resume: the map was built with different settings ({', '.join(diff)})",
+                             map_dir / "map.json", "resume with the same options, or build into a new folder")
+        log.info("%s is already complete", map_dir)
+        return map_dir / "map.json"
     if resume and ckpt_path is None:
         log.warning("no checkpoint in %s: starting from scratch", map_dir / ck.CKPT_DIR)
     doc = tens = None
@@ -320,7 +330,7 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
     atomic_write_json(map_dir / "metrics.json", _clean_metrics({**metrics, "per_frame": ev["per_frame"], "history": history,
                                                                   "total_seconds": round(time.time() - t_start + elapsed0, 2)}))
     write_resolved(cfg, map_dir, preset=preset)
-    # A finished map needs no checkpoints; keep the final one so --resume is a no-op.
-    checkpoint(cfg.iters)
+    # A finished map needs no checkpoints (they hold optimizer moments: ~3x the map).
+    shutil.rmtree(map_dir / ck.CKPT_DIR, ignore_errors=True)
     log.info("map written to %s: held-out PSNR %s dB, %d Gaussians", map_dir, metrics.get("psnr"), graph.num_gaussians())
     return path

@@ -35,6 +35,13 @@ def test_tiny_build_writes_a_valid_map(tiny_map, tiny_drive):
     assert (tiny_map / "config.json").is_file()
     assert sorted(p.name for p in (tiny_map / "previews").iterdir())
     assert not (tiny_map / LOCK_NAME).exists()
+    assert not (tiny_map / "checkpoints").exists()       # removed once the map is written
+
+
+def test_resume_of_a_finished_map_is_a_no_op(tiny_map, tiny_drive):
+    before = (tiny_map / "map.json").stat().st_mtime_ns
+    build_map(tiny_drive, tiny_map, tiny_config(), resume=True)
+    assert (tiny_map / "map.json").stat().st_mtime_ns == before
 
 
 def test_training_lowers_the_loss(tiny_drive, tmp_path, monkeypatch):
