@@ -6,7 +6,8 @@ small window, takes the nearest surface in it (the cluster of depths within
 `max_rel_spread` of the smallest), and
 
 - interpolates bilinearly at the sub-pixel position when its four neighbours
-  are all valid and on that surface (dense, consistent depth);
+  are all valid and within `max_rel_spread` of each other (dense, locally
+  consistent depth, including slanted surfaces such as the road);
 - otherwise uses the inverse-distance-weighted mean of the surface's samples;
 - rejects it when the window has no valid depth, or when the sample closest to
   the keypoint lies behind the nearest surface (the keypoint is on the far side
@@ -83,13 +84,23 @@ def lookup_depth(
         b = kp[inb, 1] - v0[inb]
         uu, vv = u0[inb], v0[inb]
         q = np.stack([dd[vv, uu], dd[vv, uu + 1], dd[vv + 1, uu], dd[vv + 1, uu + 1]], axis=1)
-        lim = limit[inb][:, None]
-        consistent = np.all(np.isfinite(q) & (q <= lim), axis=1)
+        # Locally consistent (all four valid, within max_rel_spread of each other):
+        # judged on the 2x2 cell itself, not against the window's nearest depth, so
+        # slanted surfaces (the road, walls seen at a grazing angle) still lift.
+        # A nearer surface one pixel away means the cell is on the far side of a
+        # depth edge: ambiguous, left to the window rule below (which rejects it).
+        ring = np.stack([dd[np.clip(vv + dv, 0, H - 1), np.clip(uu + du, 0, W - 1)]
+                         for dv in (-1, 0, 1, 2) for du in (-1, 0, 1, 2)], axis=1).min(axis=1)
+        with np.errstate(invalid="ignore"):
+            qmin = q.min(axis=1)
+            consistent = (np.all(np.isfinite(q), axis=1) & (q.max(axis=1) <= qmin * (1.0 + max_rel_spread))
+                          & (ring * (1.0 + max_rel_spread) >= qmin))
         with np.errstate(invalid="ignore"):
             zb = (1 - a) * (1 - b) * q[:, 0] + a * (1 - b) * q[:, 1] + (1 - a) * b * q[:, 2] + a * b * q[:, 3]
         z_bil[np.flatnonzero(inb)[consistent]] = zb[consistent]
     use_bil = np.isfinite(z_bil)
     z = np.where(use_bil, z_bil, z_idw)
+    ok = (ok | use_bil) & finite_kp
     z_out[ok] = z[ok]
     return z_out, ok
 
