@@ -18,7 +18,8 @@ _D = BuildConfig()
 @click.option("--frames", default=None, help="Frames A:B of the drive (B exclusive) [all].")
 @click.option("--stride", type=int, default=None, help=f"Use every N-th frame [{_D.stride}].")
 @click.option("--holdout", type=int, default=None, help=f"Hold out every N-th frame for evaluation, 0 = none [{_D.holdout}].")
-@click.option("--scale", type=float, default=None, help=f"Image scale of training [{_D.scale:g}].")
+@click.option("--scale", type=float, default=None,
+              help="Image scale of training [auto: 1 up to 700 px wide, else 0.5 (KITTI -> 621x188)].")
 @click.option("--iters", type=int, default=None, help="Training iterations [preset's].")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default=None, help="cuda uses the gsplat backend [cpu].")
 @click.option("--init", type=click.Choice(["auto", "lidar", "triangulated", "ply"]), default=None,

@@ -89,7 +89,8 @@ def render_views(map_dir: str | Path, out: str | Path, *, frame: int | None = No
         raise InputError("--path renders along the map's trajectory; it does not take --pose")
     m = load_map(map_dir)
     man = m.manifest
-    s = float(scale if scale is not None else man.get("config", {}).get("scale", 1.0))
+    cam = man.get("camera") or {}
+    s = float(scale if scale is not None else (cam.get("train_scale") or man.get("config", {}).get("scale") or 1.0))
     K, W, H = _camera(man, s)
     graph = SceneGraph.from_map(m)
     if backend == "auto":

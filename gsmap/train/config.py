@@ -27,7 +27,7 @@ class BuildConfig(Config):
     frames: str | None = None                 # "A:B" python-style slice of drive frames (B exclusive)
     stride: int = 1
     holdout: int = 10                         # every N-th frame held out (0 = none); frames with i % N == N//2
-    scale: float = 0.5                        # image scale of training and evaluation
+    scale: float | None = None                # image scale of training/evaluation; None = auto (see train_scale)
     device: str = "cpu"                       # cpu | cuda (cuda = gsplat backend)
     seed: int = 0
     iters: int = 900
@@ -85,6 +85,15 @@ class BuildConfig(Config):
 # Sized on the 2-core dev box (synthetic town, 60 frames, scale 0.5): 1500 steps of
 # `fast` gave held-out PSNR 31.8 dB / SSIM 0.94 in 600 s of CPU time (30.9 dB at
 # step 1000), so `fast` stops at 900 steps to fit 5 minutes on two free cores.
+def train_scale(cfg: "BuildConfig", width: int) -> float:
+    """The image scale a build trains at: `cfg.scale`, or automatically full
+    resolution for images up to 700 px wide and half for wider ones (KITTI's
+    1242x375 -> 621x188, the size the presets are budgeted for)."""
+    if cfg.scale is not None:
+        return float(cfg.scale)
+    return 1.0 if width <= 700 else 0.5
+
+
 PRESETS: dict[str, BuildConfig] = {
     "fast": BuildConfig(),
     "default": BuildConfig(iters=4000, res_schedule=((0.0, 4), (0.1, 2), (0.3, 1)), densify_start=300,

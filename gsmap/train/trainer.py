@@ -199,7 +199,12 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
         shutil.rmtree(map_dir / ck.CKPT_DIR)
 
     log.info("%d training frames, %d held out; preparing data", len(train_ids), len(held_ids))
-    frames = prepare_frames(drive, sorted(set(train_ids) | set(eval_ids)), cfg.scale, downscales, with_gt=True)
+    from gsmap.train.config import train_scale
+
+    scale = train_scale(cfg, drive.width)
+    if not 0 < scale <= 4:
+        raise InputError(f"--scale must be in (0, 4], got {scale:g}")
+    frames = prepare_frames(drive, sorted(set(train_ids) | set(eval_ids)), scale, downscales, with_gt=True)
     extent = scene_extent([drive.frames[i].T_world_cam for i in train_ids])
 
     if doc is not None:
@@ -326,6 +331,8 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
     write_previews(graph, frames, eval_ids[:: max(1, len(eval_ids) // max(cfg.previews, 1))][: cfg.previews],
                    map_dir / "previews", backend=backend)
     manifest = _manifest(drive, drive_path, cfg, train_ids, held_ids, graph, metrics)
+    manifest["camera"]["train_scale"] = scale
+    metrics["train_resolution"] = [frames[eval_ids[0]].levels[1].width, frames[eval_ids[0]].levels[1].height]
     path = save_map(map_dir, manifest, graph.to_node_data())
     atomic_write_json(map_dir / "metrics.json", _clean_metrics({**metrics, "per_frame": ev["per_frame"], "history": history,
                                                                   "total_seconds": round(time.time() - t_start + elapsed0, 2)}))
