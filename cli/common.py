@@ -42,8 +42,9 @@ def run_guarded(cli: click.Group, argv: list[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     verbose = "-v" in argv or "--verbose" in argv
     try:
-        cli.main(args=argv, standalone_mode=False)
-        return 0
+        rc = cli.main(args=argv, standalone_mode=False)
+        # click returns the code of a click.exceptions.Exit instead of raising it here
+        return rc if isinstance(rc, int) else 0
     except click.exceptions.Exit as e:
         return int(e.exit_code or 0)
     except click.ClickException as e:

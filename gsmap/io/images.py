@@ -16,6 +16,7 @@ def read_rgb(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise InputError("image not found", path)
+    _refuse_truncated(path)
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
     if img is None:
         raise InputError("not a readable image (corrupt or unsupported format)", path)
@@ -32,6 +33,21 @@ def read_rgb(path: str | Path) -> np.ndarray:
             img = col[:, :, ::-1]
     scale = 65535.0 if img.dtype == np.uint16 else 255.0
     return np.ascontiguousarray(img, dtype=np.float32) / scale
+
+
+def _refuse_truncated(path: Path) -> None:
+    """Catch truncated PNG/JPEG files before libpng/libjpeg print their own
+    messages to stderr (the user gets one line from us instead)."""
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+        fh.seek(0, 2)
+        size = fh.tell()
+        fh.seek(max(0, size - 32))
+        tail = fh.read()
+    if head.startswith(b"\x89PNG\r\n\x1a\n") and b"IEND" not in tail:
+        raise InputError("truncated PNG (no IEND chunk at the end)", path, "re-export the image")
+    if head.startswith(b"\xff\xd8") and not tail.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        raise InputError("truncated JPEG (no end-of-image marker)", path, "re-export the image")
 
 
 def read_mask(path: str | Path) -> np.ndarray:
