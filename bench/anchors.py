@@ -170,7 +170,10 @@ def retrieval_recall(lib, drive: Path, pipeline: str, spacing: float) -> dict:
         dyaw = np.degrees(np.abs(np.arctan2(np.sin(yaws - yaw_of(T)), np.cos(yaws - yaw_of(T)))))
         good = (dist <= 1.5 * spacing) & (dyaw <= 20.0)
         heading_ok = np.nonzero(dyaw <= 20.0)[0]
-        nearest = int(heading_ok[np.argmin(dist[heading_ok])]) if len(heading_ok) else -1
+        # nearest by position; anchors at one position (the yaw variants) are
+        # told apart by heading
+        nearest = int(heading_ok[np.lexsort((dyaw[heading_ok], np.round(dist[heading_ok], 2)))[0]]) \
+            if len(heading_ok) else -1
         ids = [i for i, _ in top]
         ok1 = bool(ids and good[ids[0]])
         ok5 = nearest in ids

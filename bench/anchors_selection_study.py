@@ -1,5 +1,5 @@
 """Which anchor selection defaults? Take one dense library (by default the
-full lateral x yaw grid at 2 m spacing, as bench/anchors.py bakes it), then
+full lateral x yaw grid at 4 m spacing, as bench/anchors.py bakes it), then
 score the sub-libraries that sparser settings select from its keyframes:
 retrieval recall on the synthetic query set (issue 5's criterion) against the
 number of anchors (library size).
@@ -41,7 +41,7 @@ def main() -> None:
 
     lat_grid, yaw_grid = (-1.5, 0.0, 1.5), (-10.0, 0.0, 10.0)
     if not args.dense_done:
-        bake_anchors(args.map, AnchorConfig(spacing=2.0, lateral=lat_grid, yaw=yaw_grid, features=(args.features,)))
+        bake_anchors(args.map, AnchorConfig(spacing=4.0, lateral=lat_grid, yaw=yaw_grid, features=(args.features,)))
     lib = AnchorLibrary.load(args.map)
     ex = lib.default_extractor
     by_name = {a.name: i for i, a in enumerate(lib.anchors)}
@@ -59,7 +59,7 @@ def main() -> None:
     feats = {a.name: lib.features(ex, a.name).descriptors for a in lib.anchors}
 
     rows = []
-    for spacing in (2.0, 4.0, 6.0, 8.0):
+    for spacing in (4.0, 8.0, 12.0):
         for lateral in ((0.0,), (-1.5, 0.0, 1.5)):
             for yaw in ((0.0,), (-10.0, 0.0, 10.0)):
                 for k, pca in ((64, 0), (64, 128), (32, 0)):
@@ -91,7 +91,7 @@ def main() -> None:
                         dy = np.degrees(np.abs(np.angle(np.exp(1j * (Y - yaw_of(Tq))))))
                         good = (dist <= 1.5 * spacing) & (dy <= 20)
                         cand = np.nonzero(dy <= 20)[0]
-                        nearest = cand[np.argmin(dist[cand])]
+                        nearest = cand[np.lexsort((dy[cand], np.round(dist[cand], 2)))[0]]
                         ok1 += bool(good[ids[0]])
                         ok5 += bool(nearest in ids)
                         d1.append(dist[ids[0]])

@@ -8,11 +8,16 @@ from gsmap.config import Config
 
 @dataclass(frozen=True)
 class AnchorConfig(Config):
-    # selection (gsmap.anchors.selection); defaults measured in bench/anchors.py
-    spacing: float = 2.0                        # metres of path between keyframes
+    # selection (gsmap.anchors.selection). Defaults measured with
+    # bench/anchors_selection_study.py on the town query set (queries up to +-1.5 m
+    # and +-10 deg off the path): 4 m with lanes at +-1.5 m gave top-1 100% and
+    # top-5 95% with 3 anchors per keyframe; adding +-10 deg yaw variants tripled
+    # the library and lowered top-5 to 60% (VLAD barely tells the yaw variants of
+    # one position apart, so they crowd the top-5), PCA-whitening lowered both.
+    spacing: float = 4.0                        # metres of path between keyframes
     max_yaw: float = 15.0                       # degrees of heading change that force a keyframe
     lateral: tuple[float, ...] = (-1.5, 0.0, 1.5)  # metres along the camera x axis
-    yaw: tuple[float, ...] = (-10.0, 0.0, 10.0)    # degrees about the camera's vertical axis
+    yaw: tuple[float, ...] = (0.0,)                 # degrees about the camera's vertical axis
     # rendering
     with_dynamic: bool = False                  # also render dynamic nodes at the source frame's time
     alpha_threshold: float = 0.5                # depth is +inf where accumulated opacity is below this
@@ -32,5 +37,6 @@ PRESETS: dict[str, AnchorConfig] = {
     "default": AnchorConfig(),
     # no viewpoint augmentation: one anchor per keyframe (smallest library)
     "sparse": AnchorConfig(lateral=(0.0,), yaw=(0.0,)),
-    "dense": AnchorConfig(spacing=1.0, max_yaw=10.0),
+    # the full viewpoint grid, twice as dense along the path
+    "dense": AnchorConfig(spacing=2.0, max_yaw=10.0, yaw=(-10.0, 0.0, 10.0)),
 }
