@@ -220,8 +220,9 @@ class LocateSession:
             return self._finish(result, timer, t_start, reason=f"only {len(fq.keypoints)} keypoints in the query")
 
         t0 = time.perf_counter()
-        gd = self.library.global_descriptor(fq)
-        cands = self.library.retrieve(gd, cfg.topk, prior_xyz=prior_xyz, radius=prior_radius)
+        ex = self.extractor.name if self.extractor.name in self.library.extractors else None
+        gd = self.library.global_descriptor(fq, extractor=ex)
+        cands = self.library.retrieve(gd, cfg.topk, prior_xyz=prior_xyz, radius=prior_radius, extractor=ex)
         timer.add("retrieval", t0)
         if not cands:
             return self._finish(result, timer, t_start, reason="no anchor within the prior radius")
