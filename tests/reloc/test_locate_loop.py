@@ -41,8 +41,8 @@ class ScriptedSession(LocateSession):
         self.extractor = SimpleNamespace(name="fake", extract=lambda img: feats)
         anchor = SimpleNamespace(name="a0", K=K, T_world_cam=np.eye(4))
         self.library = SimpleNamespace(
-            anchors=[anchor], global_descriptor=lambda f: np.zeros(4),
-            retrieve=lambda gd, k, prior_xyz=None, radius=None: [(0, 0.9)],
+            anchors=[anchor], extractors=["fake"], global_descriptor=lambda f, extractor=None: np.zeros(4),
+            retrieve=lambda gd, k, prior_xyz=None, radius=None, extractor=None: [(0, 0.9)],
             features=lambda ex, name: feats, depth=lambda name: np.ones((H, W), np.float32))
         self.K_map, self.size_map = K, (W, H)
 
