@@ -18,7 +18,9 @@ def test_example_pipeline_runs_end_to_end(tmp_path):
                                                                              "PATH": "/usr/bin:/bin"})
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout)
-    assert summary["queries"] == 3
+    n_queries = len((tmp_path / "drive" / "2011_09_26_drive_0001_sync" / "queries" / "poses.txt").read_text().split("\n")) - 1
+    assert n_queries >= 1
+    assert summary["queries"] == min(3, n_queries)        # eval_queries = 3 in examples/tiny.json
     map_dir = tmp_path / "map"
     manifest = json.loads((map_dir / "map.json").read_text())
     assert manifest["nodes"] and manifest["nodes"][0]["num_gaussians"] > 1000
@@ -27,7 +29,7 @@ def test_example_pipeline_runs_end_to_end(tmp_path):
     assert len(anchors["anchors"]) >= 3
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     rows = json.loads((tmp_path / "eval" / "results_gsmap.json").read_text())
-    assert len(rows) == 3 and {r["status"] for r in rows} <= {"localized", "failed"}
+    assert len(rows) == summary["queries"] and {r["status"] for r in rows} <= {"localized", "failed"}
     # whatever it localizes on a tiny 60-iteration map, it must not be a wrong pose
     assert metrics["methods"]["gsmap"]["false_positives"] == 0
     for name in ("report.md", "error_hist.png", "trajectory.png", "recall.png"):
