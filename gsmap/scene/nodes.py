@@ -2,6 +2,7 @@
 world-space Gaussians a node hands to the renderer at time t."""
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
 
 import torch
@@ -21,7 +22,7 @@ class WorldGaussians:
     R_world_local: torch.Tensor | None = None  # [3,3]: rotates view directions into the node frame for SH
 
 
-class Node:
+class Node(abc.ABC):
     """Base of all nodes. `gaussians` live in the node's local frame;
     `extra_params()` are the node's other trainable tensors (poses, MLP, ...)."""
 
@@ -37,20 +38,22 @@ class Node:
     def active(self, t: float | None) -> bool:
         return self.gaussians is not None and len(self.gaussians) > 0
 
+    @abc.abstractmethod
     def world(self, t: float | None) -> WorldGaussians:
-        raise NotImplementedError
+        """The node's Gaussians in world coordinates at time t."""
 
     def regularisation(self, t: float | None) -> torch.Tensor:
         return torch.zeros(())
 
     @property
+    @abc.abstractmethod
     def extent(self) -> float:
         """Size used to scale densification thresholds (metres)."""
-        raise NotImplementedError
 
     # Map store: meta (JSON-able) and tensors.
+    @abc.abstractmethod
     def to_store(self) -> tuple[dict, dict[str, torch.Tensor]]:
-        raise NotImplementedError
+        """(meta, tensors) for the map store."""
 
 
 class BackgroundNode(Node):
