@@ -145,6 +145,11 @@ def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init
             rgb, seen, _ = colour_points(drive, frame_ids, pts.xyz, images)
             pts = InitPoints(pts.xyz, rgb, mode)
     else:
+        if mode == "triangulated" and mode not in INITIALISERS:
+            # LiDAR-free drives: triangulate the training frames with their known poses (issue 9).
+            from gsmap.sfm.init import register
+
+            register()
         fn = INITIALISERS.get(mode)
         if fn is None:
             from gsmap.errors import InputError

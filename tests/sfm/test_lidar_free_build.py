@@ -1,0 +1,22 @@
+"""`gsmap build` on a drive without LiDAR: the background starts from points
+triangulated on the fly, the depth term is off, and the map says which init it used."""
+from dataclasses import replace
+
+import json
+
+
+def test_build_without_lidar_initialises_from_triangulation(tiny_drive, tmp_path):
+    from gsmap.train import PRESETS, build_map
+
+    no_lidar = replace(tiny_drive, frames=[replace(f, lidar_path=None, T_world_lidar=None) for f in tiny_drive.frames])
+    assert not no_lidar.has_lidar
+    cfg = PRESETS["fast"].replace(iters=20, holdout=0, scale=1.0, res_schedule=((0.0, 1),), densify_start=1000,
+                                  checkpoint_every=1000, n_near=200, n_far=100, sky_resolution=8,
+                                  max_init_points=5000, rigid_nodes=False, deformable_nodes=False)
+    map_dir = build_map(no_lidar, tmp_path / "MAP", cfg)
+    manifest = json.loads((map_dir / "map.json").read_text())
+    assert manifest["init"] == "triangulated"
+    bg = next(n for n in manifest["nodes"] if n["type"] == "background")
+    assert bg["num_gaussians"] > 0
+    metrics = json.loads((map_dir / "metrics.json").read_text()) if (map_dir / "metrics.json").is_file() else manifest["metrics"]
+    assert metrics["depth_lidar_median_rel"] is None        # no LiDAR: no LiDAR depth term or metric
