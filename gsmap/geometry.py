@@ -85,6 +85,24 @@ def quat_xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
     return np.asarray(q)[..., [3, 0, 1, 2]]
 
 
+def rot_x(a: float) -> np.ndarray:
+    """Rotation by angle a (radians) about x, [3,3]."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    """Rotation by angle a (radians) about y, [3,3]."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    """Rotation by angle a (radians) about z, [3,3]."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
 def so3_exp(w: np.ndarray) -> np.ndarray:
     """Axis-angle [3] -> R [3,3] (Rodrigues)."""
     w = np.asarray(w, dtype=np.float64)

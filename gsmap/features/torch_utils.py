@@ -77,3 +77,27 @@ def check_device(device: str) -> str:
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise InputError(f"device {device!r} requested but CUDA is not available", hint="use --device cpu")
     return device
+
+
+def lightglue_match(model, f0, f1, device: str):
+    """Run a LightGlue-style matcher (kornia's LightGlue, LighterGlue) on two
+    gsmap.features.Features -> gsmap.features.Matches."""
+    import torch
+
+    from gsmap.features.base import Matches
+
+    if len(f0) == 0 or len(f1) == 0:
+        return Matches.empty()
+
+    def pack(f):
+        return {
+            "keypoints": torch.from_numpy(f.keypoints)[None].to(device),
+            "descriptors": torch.from_numpy(np.asarray(f.descriptors, np.float32))[None].to(device),
+            "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=device),
+        }
+
+    with torch.inference_mode():
+        out = model({"image0": pack(f0), "image1": pack(f1)})
+    m = out["matches"][0].cpu().numpy()
+    s = out["scores"][0].cpu().numpy()
+    return Matches(m[:, 0], m[:, 1], s)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from gsmap.errors import InputError
+from gsmap.geometry import rot_x, rot_y, rot_z
 from gsmap.kitti.text import check_finite_poses, numeric_rows, parse_numbers, read_text
 
 EARTH_RADIUS = 6378137.0
@@ -56,21 +57,6 @@ def _check_ranges(rows: np.ndarray, path: str | Path) -> None:
             raise InputError(f"record {i + 1}: roll/pitch/yaw must be radians (|angle| <= 10)", path)
 
 
-def _Rx(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _Ry(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def _Rz(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
 def oxts_to_T_world_imu(oxts: np.ndarray, lat0: float | None = None, path: str | Path = "oxts") -> np.ndarray:
     """[N,30] records -> [N,4,4] T_mercator_imu (Mercator scale from lat0, default the first record)."""
     oxts = np.atleast_2d(np.asarray(oxts, dtype=np.float64))
@@ -83,7 +69,7 @@ def oxts_to_T_world_imu(oxts: np.ndarray, lat0: float | None = None, path: str |
             T[i, 0, 3] = s * EARTH_RADIUS * lon * np.pi / 180.0
             T[i, 1, 3] = s * EARTH_RADIUS * np.log(np.tan((90.0 + lat) * np.pi / 360.0))
             T[i, 2, 3] = alt
-            T[i, :3, :3] = _Rz(yaw) @ _Ry(pitch) @ _Rx(roll)
+            T[i, :3, :3] = rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
     return check_finite_poses(T, path, "OXTS poses")
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from gsmap.errors import InputError
-from gsmap.geometry import make_T
+from gsmap.geometry import make_T, rot_x, rot_y, rot_z
 from gsmap.kitti.text import parse_number, read_bytes
 
 POSE_TAGS = ("tx", "ty", "tz", "rx", "ry", "rz")
@@ -36,24 +36,9 @@ class Tracklet:
         h = self.size_lwh[2]
         out = np.empty((len(self.poses), 4, 4))
         for i, (tx, ty, tz, rx, ry, rz) in enumerate(self.poses):
-            R = _Rz(rz) @ _Ry(ry) @ _Rx(rx)
+            R = rot_z(rz) @ rot_y(ry) @ rot_x(rx)
             out[i] = make_T(R, np.array([tx, ty, tz]) + R[:, 2] * (h / 2.0))
         return out
-
-
-def _Rx(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _Ry(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def _Rz(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 def _child(elem: ET.Element, tag: str, path: Path, where: str) -> ET.Element:
