@@ -85,6 +85,17 @@ def quat_xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
     return np.asarray(q)[..., [3, 0, 1, 2]]
 
 
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K [3,3] of an image resized by (sx, sy), pixel centres at integers:
+    u' + 0.5 = (u + 0.5) * sx."""
+    K2 = np.array(K, dtype=np.float64)
+    K2[0, 0] *= sx
+    K2[1, 1] *= sy
+    K2[0, 2] = (K2[0, 2] + 0.5) * sx - 0.5
+    K2[1, 2] = (K2[1, 2] + 0.5) * sy - 0.5
+    return K2
+
+
 def rot_x(a: float) -> np.ndarray:
     """Rotation by angle a (radians) about x, [3,3]."""
     c, s = np.cos(a), np.sin(a)

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from gsmap.errors import InputError
-from gsmap.geometry import invert_T, rotation_angle, rotmat_to_quat
+from gsmap.geometry import invert_T, rotation_angle, rotmat_to_quat, scale_intrinsics
 from gsmap.reloc.config import LocateConfig
 
 SCHEMA_VERSION = 1
@@ -97,15 +97,7 @@ class _Timer:
 
 def scaled_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
     """K of an image resized from (w, h) to (w', h') (pixel centres at integers)."""
-    sx = to_size[0] / from_size[0]
-    sy = to_size[1] / from_size[1]
-    K2 = np.array(K, dtype=np.float64).copy()
-    K2[0, 0] *= sx
-    K2[1, 1] *= sy
-    # centre of pixel 0 at 0: u' + 0.5 = (u + 0.5) * s
-    K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return K2
+    return scale_intrinsics(K, to_size[0] / from_size[0], to_size[1] / from_size[1])
 
 
 class LocateSession:

@@ -50,12 +50,9 @@ def split_frames(drive: Drive, frames: str | None, stride: int, holdout: int) ->
 
 def scale_K(K: np.ndarray, s: float) -> np.ndarray:
     """Intrinsics for an image resized by s (pixel centres at integers)."""
-    K2 = np.array(K, dtype=np.float64)
-    K2[0, 0] *= s
-    K2[1, 1] *= s
-    K2[0, 2] = (K[0, 2] + 0.5) * s - 0.5
-    K2[1, 2] = (K[1, 2] + 0.5) * s - 0.5
-    return K2
+    from gsmap.geometry import scale_intrinsics
+
+    return scale_intrinsics(K, s, s)
 
 
 def lidar_depth_map(points_world: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray, W: int, H: int) -> np.ndarray:
