@@ -21,13 +21,13 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import time
 import traceback
 from pathlib import Path
 
 import numpy as np
+from machine_info import machine  # bench/ is on sys.path when a script runs
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = (ROOT / ".." / "shared" / "data").resolve()
@@ -37,19 +37,6 @@ SYNTH = ("town", "boulevard", "highway")
 KEYS = ("queries", "localized", "failed_frac", "median_t_cm", "mean_t_cm", "rmse_t_cm", "median_r_deg",
         "mean_r_deg", "recall_1cm_1deg", "recall_5cm_0p5deg", "recall_10cm_1deg", "false_positive_frac",
         "median_s_per_query", "stage_ms", "load_ms")
-
-
-def machine() -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return {"cpu": cpu, "cores": cores, "python": sys.version.split()[0], "platform": platform.platform()}
 
 
 def localize_all(session, queries: list[tuple[str, np.ndarray, np.ndarray]], K: np.ndarray | None) -> dict:

@@ -8,28 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import torch
-
-
-def _machine() -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    aff = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return {"platform": platform.platform(), "python": sys.version.split()[0], "cpu": cpu,
-            "cpu_count": os.cpu_count(), "cpus_usable": aff, "torch_threads": torch.get_num_threads()}
+from machine_info import machine  # bench/ is on sys.path when a script runs
 
 
 def main() -> None:
@@ -67,7 +51,7 @@ def main() -> None:
             dt = time.perf_counter() - t0
             res[f"{key}_s_1m{suffix}"] = round(dt, 3)
             res[f"{key}_mb_1m{suffix}"] = round(out.stat().st_size / 1e6, 2)
-    res["machine"] = _machine()
+    res["machine"] = machine(torch_threads=torch.get_num_threads())
     print(json.dumps(res, indent=2))
     if n == 1_000_000:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -17,31 +17,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from machine_info import machine  # bench/ is on sys.path when a script runs
 
 ROOT = Path(__file__).resolve().parents[1]
 KITTI_TRAFFIC = ROOT / ".." / "shared" / "data" / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_traffic_sync"
 KEYS = ("median_t_cm", "median_r_deg", "mean_t_cm", "rmse_t_cm", "recall_10cm_1deg", "failed_frac",
         "false_positive_frac", "median_s_per_query", "median_iters", "queries", "localized")
-
-
-def machine() -> dict:
-    import torch
-
-    cpu = platform.machine()
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            cpu = line.split(":", 1)[1].strip()
-            break
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "torch": torch.__version__,
-            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-            "load_avg_at_start": os.getloadavg()[0]}
 
 
 def odd_frame_queries(drive_path: Path, out: Path) -> Path:

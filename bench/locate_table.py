@@ -11,12 +11,18 @@ PAPER = {"town": 2.6, "boulevard": 2.9, "highway": 8.1}
 START, END = "<!-- LOCATE:START -->", "<!-- LOCATE:END -->"
 
 
+def _load(d: dict) -> float:
+    """1-minute load average at the start (bench/machine_info.py gives the three as a list)."""
+    v = d.get("machine", {}).get("load_avg_at_start", 0.0)
+    return float(v[0] if isinstance(v, list) else v)
+
+
 def table(d: dict) -> str:
     s = d.get("settings", {})
     out = [f"Settings: synthetic drives of {s.get('frames')} frames at scale {s.get('scale')}, maps built with "
            f"preset `{s.get('build_preset')}`" + (" (quick: 600 iterations)" if s.get("quick") else "") +
            ", default anchors, `locate` preset `default` (sift+nn). Load average at start: "
-           f"{d.get('machine', {}).get('load_avg_at_start', 0):.1f}.", "",
+           f"{_load(d):.1f}.", "",
            "| set | queries | median t (cm) | median r (°) | mean t (cm) [paper] | RMSE t (cm) | recall 10 cm,1° | "
            "failed | s/query | iters |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name in ("town", "boulevard", "highway", "kitti_traffic"):

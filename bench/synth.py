@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -19,23 +18,7 @@ from pathlib import Path
 
 from gsmap.config import resolve
 from gsmap.synth import PRESETS, synthesize
-
-
-def machine() -> dict:
-    info = {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
-    try:
-        info["affinity_cores"] = len(os.sched_getaffinity(0))
-    except AttributeError:
-        pass
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                info["cpu"] = line.split(":", 1)[1].strip()
-                break
-        info["load_avg_at_start"] = list(os.getloadavg())
-    except OSError:
-        pass
-    return info
+from machine_info import machine  # bench/ is on sys.path when a script runs
 
 
 def main() -> None:
