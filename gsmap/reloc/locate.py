@@ -100,6 +100,25 @@ def scaled_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[
     return scale_intrinsics(K, to_size[0] / from_size[0], to_size[1] / from_size[1])
 
 
+def query_camera(image: np.ndarray, K: np.ndarray | None, K_map: np.ndarray,
+                 size_map: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int]]:
+    """(K [3,3], (w, h)) of a query image [H,W,3]: the given K, else the map's K,
+    scaled when the query's size differs from the map's."""
+    h, w = image.shape[:2]
+    size_q = (w, h)
+    if K is None:
+        K = K_map if size_q == size_map else scaled_intrinsics(K_map, size_map, size_q)
+    return np.asarray(K, dtype=np.float64), size_q
+
+
+def empty_result(query_name: str, K: np.ndarray, size_q: tuple[int, int], features: str,
+                 **extra: Any) -> dict[str, Any]:
+    """A locate result (schemas/locate_result.schema.json) that says "failed" until filled in."""
+    return {"schema_version": SCHEMA_VERSION, "query": query_name, "status": "failed", "reason": None,
+            "T_world_cam": None, "retrieved": [], "iterations": [], "image_size": list(size_q),
+            "K": K.tolist(), "features": features, **extra}
+
+
 class LocateSession:
     """Map + anchor library + feature pipeline, loaded once."""
 
@@ -196,14 +215,8 @@ class LocateSession:
         cfg = self.config
         timer = _Timer()
         t_start = time.perf_counter()
-        h, w = image.shape[:2]
-        size_q = (w, h)
-        if K is None:
-            K = self.K_map if size_q == self.size_map else scaled_intrinsics(self.K_map, self.size_map, size_q)
-        K = np.asarray(K, dtype=np.float64)
-        result: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "query": query_name, "status": "failed",
-                                  "reason": None, "T_world_cam": None, "retrieved": [], "iterations": [],
-                                  "image_size": [w, h], "K": K.tolist(), "features": cfg.features}
+        K, size_q = query_camera(image, K, self.K_map, self.size_map)
+        result = empty_result(query_name, K, size_q, cfg.features)
 
         t0 = time.perf_counter()
         fq = self.extractor.extract(image)

@@ -92,21 +92,16 @@ class SfmSession:
                prior_radius: float | None = None, query_name: str = "query") -> dict[str, Any]:
         """Localize one image [H,W,3] float32 RGB in [0,1]; the result dict of
         schemas/locate_result.schema.json (one "iteration": the single PnP)."""
-        from gsmap.reloc.locate import (_Timer, camera_centre_std, inlier_spread, keypoint_uniformity,
-                                        scaled_intrinsics)
+        from gsmap.reloc.locate import (_Timer, camera_centre_std, empty_result, inlier_spread,
+                                        keypoint_uniformity, query_camera)
         from gsmap.reloc.pnp import estimate_pose_pnp
 
         cfg = self.config
         timer = _Timer()
         t_start = time.perf_counter()
-        h, w = image.shape[:2]
-        size_q = (w, h)
-        if K is None:
-            K = self.K_map if size_q == self.size_map else scaled_intrinsics(self.K_map, self.size_map, size_q)
-        K = np.asarray(K, dtype=np.float64)
-        result: dict[str, Any] = {"schema_version": 1, "query": query_name, "status": "failed", "reason": None,
-                                  "T_world_cam": None, "retrieved": [], "iterations": [], "image_size": [w, h],
-                                  "K": K.tolist(), "features": cfg.features, "method": "sfm"}
+        K, size_q = query_camera(image, K, self.K_map, self.size_map)
+        w, h = size_q
+        result = empty_result(query_name, K, size_q, cfg.features, method="sfm")
 
         def finish(reason: str | None) -> dict[str, Any]:
             if reason is not None:
