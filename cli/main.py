@@ -7,7 +7,6 @@ traceback unless -v), 3 `locate` ran but could not localize.
 from __future__ import annotations
 
 import importlib
-import logging
 import pkgutil
 import sys
 

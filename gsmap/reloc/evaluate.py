@@ -5,7 +5,6 @@ image in sorted name order), as `gsmap synth` writes under `queries/`.
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import replace
@@ -145,15 +144,11 @@ def evaluate(map_dir: Path, queries_dir: Path, out_dir: Path, *, configs: dict[s
         metrics["methods"][label] = summary
         all_rows[label] = rows
         atomic_write_json(out_dir / f"results_{_safe(label)}.json", rows)
-    atomic_write_json(out_dir / "metrics.json", metrics)
     atomic_write_text(out_dir / "report.md", render_report(metrics))
-    try:
-        from gsmap.reloc.plots import write_plots
+    from gsmap.reloc.plots import write_plots
 
-        metrics["plots"] = [str(p) for p in write_plots(all_rows, metrics, out_dir)]
-        atomic_write_json(out_dir / "metrics.json", metrics)
-    except ImportError:  # matplotlib missing: metrics and report still stand
-        pass
+    metrics["plots"] = [str(p) for p in write_plots(all_rows, metrics, out_dir)]
+    atomic_write_json(out_dir / "metrics.json", metrics)
     return metrics
 
 
@@ -186,7 +181,3 @@ def render_report(metrics: dict[str, Any]) -> str:
 def format_table(metrics: dict[str, Any]) -> str:
     """Plain-text summary for the terminal (demo, eval)."""
     return render_report(metrics).split("\n", 4)[-1]
-
-
-def load_metrics(path: Path) -> dict[str, Any]:
-    return json.loads(Path(path).read_text())
