@@ -32,11 +32,13 @@ _D = BuildConfig()
 @click.option("--smpl-params", type=click.Path(path_type=Path), default=None,
               help="Folder of <instance_id>.npz body parameters (with --smpl-model).")
 @click.option("--seed", type=int, default=None, help=f"Random seed [{_D.seed}].")
+@click.option("--checkpoint-every", type=int, default=None,
+              help=f"Write a resumable checkpoint every N iterations, 0 = never [preset's: {_D.checkpoint_every}].")
 @click.option("--resume", is_flag=True, help="Continue an interrupted build from its last checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Rebuild a folder that already holds a map.")
 @verbosity
 def build_cmd(drive, map_dir, preset, frames, stride, holdout, scale, iters, device, init, init_points, no_rigid,
-              no_deformable, smpl_model, smpl_params, seed, resume, overwrite):
+              no_deformable, smpl_model, smpl_params, seed, checkpoint_every, resume, overwrite):
     """Train a Gaussian scene-graph map of a KITTI drive (LiDAR + poses + masks)."""
     from gsmap.config import resolve
     from gsmap.train import build_map
@@ -48,7 +50,7 @@ def build_cmd(drive, map_dir, preset, frames, stride, holdout, scale, iters, dev
                   device=device, init=init, init_points=str(init_points) if init_points else None,
                   rigid_nodes=False if no_rigid else None, deformable_nodes=False if no_deformable else None,
                   smpl_model=str(smpl_model) if smpl_model else None, smpl_params=str(smpl_params) if smpl_params else None,
-                  seed=seed)
+                  seed=seed, checkpoint_every=checkpoint_every)
     out = build_map(drive, map_dir, cfg, resume=resume, overwrite=overwrite, preset=preset)
     import json
 

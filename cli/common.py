@@ -1,6 +1,7 @@
 """Shared CLI pieces: verbosity options, logging to stderr, the error guard."""
 from __future__ import annotations
 
+import errno
 import functools
 import logging
 import sys
@@ -9,7 +10,9 @@ from typing import Any, Callable
 
 import click
 
-from gsmap.errors import GsmapError, InputError
+from gsmap.errors import GsmapError, InputError, WriteError
+
+_WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
 
 log = logging.getLogger("gsmap")
 _VERBOSE = {"on": False}
@@ -63,14 +66,30 @@ def run_guarded(cli: click.Group, argv: list[str] | None) -> int:
             traceback.print_exc()
         click.echo(f"error: {e}", err=True)
         return int(getattr(e, "exit_code", 1))
+    except OSError as e:
+        if e.errno not in _WRITE_ERRNOS:
+            return _internal(e, verbose)
+        # A full disk, a read-only folder or a permission outside gsmap's own checks (mkdir, the lock file).
+        if verbose:
+            traceback.print_exc()
+        where = e.filename if e.filename is not None else "?"
+        if e.errno in (errno.EACCES, errno.EPERM):
+            click.echo(f"error: {where}: {e.strerror} (check the file's permissions)", err=True)
+        else:
+            click.echo(f"error: {WriteError.from_oserror(e, where).line()}", err=True)
+        return 2
     except KeyboardInterrupt:
         click.echo("interrupted", err=True)
         return 130
     except Exception as e:  # internal error
-        if verbose:
-            traceback.print_exc()
-        click.echo(f"internal error: {type(e).__name__}: {e} (run with -v for the traceback)", err=True)
-        return 1
+        return _internal(e, verbose)
+
+
+def _internal(e: BaseException, verbose: bool) -> int:
+    if verbose:
+        traceback.print_exc()
+    click.echo(f"internal error: {type(e).__name__}: {e} (run with -v for the traceback)", err=True)
+    return 1
 
 
 def version_report() -> str:

@@ -37,6 +37,27 @@ class InputError(GsmapError):
         return msg.replace("\n", " ")
 
 
+class WriteError(InputError):
+    """An output could not be written (disk full, read-only folder): exit 2, the
+    file named, what was there before left as it was."""
+
+    strerror: str | None = None
+
+    @classmethod
+    def from_oserror(cls, e: OSError, path: str | Path) -> "WriteError":
+        import errno
+
+        if e.errno in (errno.ENOSPC, errno.EDQUOT):
+            hint = "the disk is full: free some space or write to another folder"
+        elif e.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+            hint = "the folder is read-only: write to another folder"
+        else:
+            hint = "check the disk and the folder's permissions"
+        err = cls(f"cannot write ({e.strerror or e})", path, hint)
+        err.strerror = e.strerror    # the OS's reason, for callers that word their own message
+        return err
+
+
 class LockedError(InputError):
     """Another process holds the output folder."""
 

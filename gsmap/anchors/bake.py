@@ -24,7 +24,7 @@ from gsmap.anchors.store import (
     MANIFEST, SCHEMA_VERSION, anchor_dir, check_name, extractor_of, file_entry, map_fingerprint,
 )
 from gsmap.errors import InputError
-from gsmap.io.atomic import atomic_write_json, sha256_file
+from gsmap.io.atomic import atomic_write_json, remove_stale_temps, sha256_file
 
 log = logging.getLogger("gsmap.anchors")
 STATE = ".progress.json"
@@ -97,6 +97,7 @@ def bake_anchors(map_dir: str | Path, config: AnchorConfig | None = None) -> Pat
 
     out = anchor_dir(map_dir)
     with folder_lock(out):
+        remove_stale_temps(out)  # left by a killed bake; nobody else writes here while we hold the lock
         return _bake_locked(map_data, out, cfg, poses, K, width, height)
 
 

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from gsmap.errors import InputError
-from gsmap.io.atomic import atomic_write_bytes, atomic_write_json
+from gsmap.io.atomic import atomic_write_all, atomic_write_json
 from gsmap.io.safety import safe_child
 from gsmap.io.schema import check_schema_version, validate
 
@@ -193,8 +193,8 @@ def save_map(map_dir: str | Path, manifest: dict, nodes: list[NodeData]) -> Path
     out.setdefault("created", datetime.now(timezone.utc).isoformat(timespec="seconds"))
     out["nodes"] = entries
     validate(out, "map", root / MANIFEST)
-    for rel, blob in blobs:
-        atomic_write_bytes(root / rel, blob)
+    # All node files staged before any is replaced: a full disk leaves an existing map whole.
+    atomic_write_all([(root / rel, blob) for rel, blob in blobs])
     atomic_write_json(root / MANIFEST, out)
     _remove_stale_nodes(root, {e["file"] for e in entries})
     return root / MANIFEST

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gsmap.errors import InputError
+from gsmap.errors import InputError, WriteError
 from gsmap.io.atomic import atomic_path
 
 _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "<i2", "int16": "<i2",
@@ -55,7 +55,7 @@ def write_gaussians_ply(out: str | Path, params: dict[str, torch.Tensor]) -> Pat
             with open(tmp, "wb") as fh:
                 fh.write(header.encode("ascii"))
                 fh.write(arr.tobytes())
-    except OSError as e:
+    except (OSError, WriteError) as e:
         raise InputError(f"cannot write the PLY ({e.strerror or e})", out) from None
     return Path(out)
 

@@ -55,8 +55,12 @@ def release(path: Path) -> None:
 
 @contextlib.contextmanager
 def map_lock(map_dir: Path) -> Iterator[Path]:
+    """Hold the build lock of `map_dir`; temp files a killed build left there are removed."""
+    from gsmap.io.atomic import remove_stale_temps
+
     p = acquire(Path(map_dir))
     try:
+        remove_stale_temps(map_dir, exclude=("anchors",))   # anchors/ has its own lock (bake-anchors)
         yield p
     finally:
         release(p)
