@@ -1,16 +1,17 @@
-"""numba kernels of the CPU backend: projection (no-grad path), binning, compositing
+"""numba kernels of the CPU backend: projection and its VJP, binning, compositing
 forward and backward.  float32 throughout the hot loops.
 
 Layout conventions
 ------------------
-* Gaussians are "compact": only the visible ones, indexed 0..n-1.
-* ``pack`` [n, PK] float32 rows hold everything the compositing reads about one
-  Gaussian (one 64-byte cache line):  mx my A B C o q invA detc r g b z ex ey _
-  where (A, B, C) is the conic (power = 0.5(A dx^2 + C dy^2) + B dx dy) and
-  q = 2 ln(o / (1/255)) + margin bounds the Mahalanobis^2 where alpha >= 1/255;
-  ex, ey = sqrt(q cov_xx), sqrt(q cov_yy) are the half extents of that ellipse.
+* The compositing works on the n visible Gaussians, indexed by depth rank 0..n-1.
+* ``pack`` [n, PK] float32 rows, in depth order, hold everything the compositing reads
+  about one Gaussian (one 64-byte cache line):  mx my A B C o z r g b ex ey _ _ _ _
+  where (A, B, C) is the conic (power = 0.5(A dx^2 + C dy^2) + B dx dy), z the depth
+  channel, and ex, ey = sqrt(q cov_xx), sqrt(q cov_yy) the half extents of the ellipse
+  where alpha >= 1/255 (q = 2 ln(o / (1/255)) + margin bounds its Mahalanobis^2).
+  ``perm`` [n] maps a depth rank (row of pack) to the Gaussian's index among all N.
 * Tiles are 16x16 pixels, id = ty * ntx + tx; ``tile_start`` [ntiles+1] offsets into
-  ``isect_ids`` (compact Gaussian ids, depth-sorted inside each tile).
+  ``ids`` (depth ranks, ascending inside each tile).
 * Pixel centres are at integer coordinates (K convention); gsplat's are at +0.5, so
   the tile-box arithmetic below adds 0.5 to reproduce gsplat's tile sets exactly.
 
@@ -40,7 +41,10 @@ ONE = np.float32(1.0)
 ZERO = np.float32(0.0)
 TS = 16
 PK = 16  # floats per packed Gaussian
-NG = 12  # per-Gaussian gradient slots: mx my A B C o r g b z |mx| |my|
+# columns of a packed row
+P_MX, P_MY, P_A, P_B, P_C, P_O, P_Z, P_R, P_G, P_BL, P_EX, P_EY = range(12)
+NG = 12  # per-Gaussian gradient slots: mx my A B C o z r g b |mx| |my|
+NCH_POSE = 64  # chunks of the projection VJP, each with its own pose-gradient sum
 
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -176,14 +180,17 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
 
 
 @njit(parallel=True, **_OPTS)
-def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, antialiased,
-                v_xy, v_conic, v_opac, v_z, g_means, g_quats, g_scales, g_opac, g_Rt):
-    """VJP of the projection of the given (visible) Gaussians, float64 inside.
-    Writes g_means [n,3], g_quats [n,4], g_scales [n,3], g_opac [n] and per-Gaussian
-    pose contributions g_Rt [n,12] (dL/dR row-major, then dL/dt), to be summed."""
-    n = means.shape[0]
-    nch = 64
+def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, antialiased, perm,
+                v_xy, v_geom, g_means, g_quats, g_scales, g_opac, g_pose):
+    """VJP of the projection of the visible Gaussians perm [n] (depth ranks -> indices
+    into the N inputs), float64 inside.  v_xy [N,2] is dL/dmeans2d, v_geom [n,5] dL/d(A, B,
+    C, opacity, z) per depth rank.  Writes rows perm of g_means [N,3], g_quats [N,4],
+    g_scales [N,3], g_opac [N] (float32, the other rows are left alone) and per-chunk
+    pose sums g_pose [NCH_POSE,12] (dL/dR row-major, then dL/dt; sum them)."""
+    n = perm.shape[0]
+    nch = NCH_POSE
     scratch = np.empty((nch, 48))
+    g_pose[:, :] = 0.0
     tanx = 0.5 * W / fx
     tany = 0.5 * H / fy
     lxp = (W - (cx + 0.5)) / fx + 0.3 * tanx
@@ -192,7 +199,8 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
     lyn = (cy + 0.5) / fy + 0.3 * tany
     for ch in prange(nch):
       scr = scratch[ch]
-      for i in range(ch * n // nch, (ch + 1) * n // nch):
+      for j in range(ch * n // nch, (ch + 1) * n // nch):
+          i = perm[j]
           mu0, mu1, mu2 = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
           x = Rcw[0, 0] * mu0 + Rcw[0, 1] * mu1 + Rcw[0, 2] * mu2 + tcw[0]
           y = Rcw[1, 0] * mu0 + Rcw[1, 1] * mu1 + Rcw[1, 2] * mu2 + tcw[1]
@@ -236,11 +244,11 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
           det = c00b * c11b - c01 * c01
           X00, X01, X11 = c11b / det, -c01 / det, c00b / det
           o = np.float64(opac_in[i])
-          vo = np.float64(v_opac[i])
+          vo = np.float64(v_geom[j, 3])
           # conic = inv(cov2d_blur): dL/dCov = -X G X, G symmetric with G01 = vB / 2
-          G00 = np.float64(v_conic[i, 0])
-          G01 = 0.5 * np.float64(v_conic[i, 1])
-          G11 = np.float64(v_conic[i, 2])
+          G00 = np.float64(v_geom[j, 0])
+          G01 = 0.5 * np.float64(v_geom[j, 1])
+          G11 = np.float64(v_geom[j, 2])
           # P = G X
           P00 = G00 * X00 + G01 * X01
           P01 = G00 * X01 + G01 * X11
@@ -295,7 +303,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
           vv = np.float64(v_xy[i, 1])
           vx += fx * rz * vu
           vy += fy * rz * vv
-          vz += -fx * x * rz * rz * vu - fy * y * rz * rz * vv + np.float64(v_z[i])
+          vz += -fx * x * rz * rz * vu - fy * y * rz * rz * vv + np.float64(v_geom[j, 4])
           # p = R mu + t
           for c in range(3):
               g_means[i, c] = Rcw[0, c] * vx + Rcw[1, c] * vy + Rcw[2, c] * vz
@@ -304,8 +312,8 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
           # W = R M: dR += vW M^T, dM = R^T vW
           for r in range(3):
               for c in range(3):
-                  g_Rt[i, 3 * r + c] = vp[r] * mu[c] + vW[3 * (r) + (0)] * M[3 * (c) + (0)] + vW[3 * (r) + (1)] * M[3 * (c) + (1)] + vW[3 * (r) + (2)] * M[3 * (c) + (2)]
-              g_Rt[i, 9 + r] = vp[r]
+                  g_pose[ch, 3 * r + c] += vp[r] * mu[c] + vW[3 * (r) + (0)] * M[3 * (c) + (0)] + vW[3 * (r) + (1)] * M[3 * (c) + (1)] + vW[3 * (r) + (2)] * M[3 * (c) + (2)]
+              g_pose[ch, 9 + r] += vp[r]
           for r in range(3):
               for k in range(3):
                   vM[3 * (r) + (k)] = Rcw[0, r] * vW[3 * (0) + (k)] + Rcw[1, r] * vW[3 * (1) + (k)] + Rcw[2, r] * vW[3 * (2) + (k)]
@@ -332,35 +340,6 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
 
 
 # --------------------------------------------------------------------------- binning
-
-
-@njit(parallel=True, **_OPTS)
-def tile_rects(xy, radii, ntx, nty, rects, counts):
-    """gsplat isect_tiles: tile box [x0,x1) x [y0,y1) of each Gaussian's pixel box."""
-    n = xy.shape[0]
-    for i in prange(n):
-        rx = radii[i, 0]
-        ry = radii[i, 1]
-        if rx <= 0 or ry <= 0:
-            rects[i, 0] = 0
-            rects[i, 1] = 0
-            rects[i, 2] = 0
-            rects[i, 3] = 0
-            counts[i] = 0
-            continue
-        gx = (np.float32(xy[i, 0]) + HALF) / np.float32(TS)
-        gy = (np.float32(xy[i, 1]) + HALF) / np.float32(TS)
-        trx = np.float32(rx) / np.float32(TS)
-        try_ = np.float32(ry) / np.float32(TS)
-        x0 = min(max(0, math.floor(gx - trx)), ntx)
-        x1 = min(max(0, math.ceil(gx + trx)), ntx)
-        y0 = min(max(0, math.floor(gy - try_)), nty)
-        y1 = min(max(0, math.ceil(gy + try_)), nty)
-        rects[i, 0] = x0
-        rects[i, 1] = x1
-        rects[i, 2] = y0
-        rects[i, 3] = y1
-        counts[i] = (x1 - x0) * (y1 - y0)
 
 
 @njit(**_OPTS)
@@ -430,12 +409,20 @@ def bin_gaussians(rects, ntx, ntiles, nchunks):
 
 
 @njit(parallel=True, **_OPTS)
-def pack_gaussians(xy, conic, opac, feat, pack):
-    """Fill the packed per-Gaussian rows (see module doc), in input order (the caller
-    permutes the rows into depth order so tile lists walk the array forwards)."""
-    n = xy.shape[0]
+def pack_sorted(vis, order, xy, conic, opac, depth, radii, colors, colors_per_visible, ntx, nty, pack, rects,
+                perm):
+    """Gather the visible Gaussians into depth order in one pass.
+
+    vis [n] indices of the visible Gaussians, order [n] their depth argsort (positions in
+    vis); colors [N,3] (or [n,3] in vis order when colors_per_visible).  Writes pack
+    [n,PK] rows (see module doc), rects [n,4] gsplat isect_tiles boxes [x0,x1) x [y0,y1)
+    and perm [n] (depth rank -> Gaussian index)."""
+    n = order.shape[0]
     for j in prange(n):
-        i = j
+        k = order[j]
+        i = vis[k]
+        perm[j] = i
+        ci = k if colors_per_visible else i
         A = np.float32(conic[i, 0])
         B = np.float32(conic[i, 1])
         C = np.float32(conic[i, 2])
@@ -445,42 +432,39 @@ def pack_gaussians(xy, conic, opac, feat, pack):
         if o >= ALPHA_THR:
             q = np.float32(2.0) * np.log(o * np.float32(255.0))
             q = q * np.float32(1.001) + np.float32(0.05)  # margin: superset of alpha >= 1/255
-        pack[j, 0] = xy[i, 0]
-        pack[j, 1] = xy[i, 1]
-        pack[j, 2] = A
-        pack[j, 3] = B
-        pack[j, 4] = C
-        pack[j, 5] = o
-        pack[j, 6] = q
-        if A > 0 and detc > 0:
-            pack[j, 7] = ONE / A
-            pack[j, 8] = detc
-        else:  # degenerate: no span pruning
-            pack[j, 7] = ZERO
-            pack[j, 8] = ZERO
-        pack[j, 9] = feat[i, 0]
-        pack[j, 10] = feat[i, 1]
-        pack[j, 11] = feat[i, 2]
-        pack[j, 12] = feat[i, 3]
+        pack[j, P_MX] = xy[i, 0]
+        pack[j, P_MY] = xy[i, 1]
+        pack[j, P_A] = A
+        pack[j, P_B] = B
+        pack[j, P_C] = C
+        pack[j, P_O] = o
+        pack[j, P_Z] = depth[i]
+        pack[j, P_R] = colors[ci, 0]
+        pack[j, P_G] = colors[ci, 1]
+        pack[j, P_BL] = colors[ci, 2]
         if A > 0 and detc > 0:  # half extents of the ellipse: sqrt(q cov_xx), sqrt(q cov_yy)
-            pack[j, 13] = np.sqrt(q * C / detc)
-            pack[j, 14] = np.sqrt(q * A / detc)
+            pack[j, P_EX] = np.sqrt(q * C / detc)
+            pack[j, P_EY] = np.sqrt(q * A / detc)
+        else:  # degenerate: no pruning inside the tile
+            pack[j, P_EX] = np.float32(np.inf)
+            pack[j, P_EY] = np.float32(np.inf)
+        for c in range(P_EY + 1, PK):
+            pack[j, c] = ZERO
+        # tile box, as gsplat's isect_tiles (its pixel centres are ours + 0.5)
+        gx = (np.float32(xy[i, 0]) + HALF) / np.float32(TS)
+        gy = (np.float32(xy[i, 1]) + HALF) / np.float32(TS)
+        trx = np.float32(radii[i, 0]) / np.float32(TS)
+        try_ = np.float32(radii[i, 1]) / np.float32(TS)
+        if radii[i, 0] <= 0 or radii[i, 1] <= 0:
+            rects[j, 0] = 0
+            rects[j, 1] = 0
+            rects[j, 2] = 0
+            rects[j, 3] = 0
         else:
-            pack[j, 13] = np.float32(np.inf)
-            pack[j, 14] = np.float32(np.inf)
-        pack[j, 15] = ZERO
-
-
-@njit(parallel=True, **_OPTS)
-def permute_rows(src, order):
-    """dst[j] = src[order[j]] for a [n, PK] float32 array (parallel row gather)."""
-    n = order.shape[0]
-    dst = np.empty((n, src.shape[1]), np.float32)
-    for j in prange(n):
-        i = order[j]
-        for c in range(src.shape[1]):
-            dst[j, c] = src[i, c]
-    return dst
+            rects[j, 0] = min(max(0, math.floor(gx - trx)), ntx)
+            rects[j, 1] = min(max(0, math.ceil(gx + trx)), ntx)
+            rects[j, 2] = min(max(0, math.floor(gy - try_)), nty)
+            rects[j, 3] = min(max(0, math.ceil(gy + try_)), nty)
 
 
 # --------------------------------------------------------------------------- compositing
@@ -533,18 +517,23 @@ def make_schedule(tile_cost, nworkers):
 
 
 @njit(parallel=True, **_OPTS)
-def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, tile_evals):
-    """Front-to-back compositing of 4 channels (rgb + z) per 16x16 tile.
+def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz,
+               out_last, tile_evals):
+    """Front-to-back compositing of rgb + z per 16x16 tile, tiles dealt to the workers by
+    the schedule (tlist, wstart).
 
-    out_feat [H,W,4], out_T [H,W] final transmittance, out_last [H,W] int32 index (into
-    ids) of the last Gaussian composited at the pixel, -1 if none."""
+    Writes the outputs out_rgb [H,W,3] (with (1 - alpha) bg [3] added), out_depth [H,W]
+    (expected z, 0 where alpha = 0), out_alpha [H,W], and what the backward reads:
+    out_T [H,W] final transmittance, out_accz [H,W] sum(w z), out_last [H,W] int32
+    index (into ids) of the last Gaussian composited at the pixel, -1 if none."""
     nw = wstart.shape[0] - 1
     for w in prange(nw):
         st = np.empty(NPF * TS * TS + TS, np.float32)
         alive = np.empty(TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
-            tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st, alive)
+            tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T,
+                                      out_accz, out_last, st, alive)
 
 
 # Scratch of one tile: flat float32 planes of 256 lanes (row-major 16x16) and the 16
@@ -560,7 +549,8 @@ U0 = np.uint64(0)
 
 
 @njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
-def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st, alive):
+def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last,
+              st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
     Gaussian relative to the tile start (exact in float32).  Each Gaussian is applied to
@@ -595,21 +585,18 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st
         if nalive <= 0:
             break
         g = ids[k]
-        mx = pack[g, 0]
-        my = pack[g, 1]
-        A = pack[g, 2]
-        B = pack[g, 3]
-        C = pack[g, 4]
-        o = pack[g, 5]
-        q = pack[g, 6]
-        invA = pack[g, 7]
-        detc = pack[g, 8]
-        cr = pack[g, 9]
-        cg = pack[g, 10]
-        cb = pack[g, 11]
-        cz = pack[g, 12]
+        mx = pack[g, P_MX]
+        my = pack[g, P_MY]
+        A = pack[g, P_A]
+        B = pack[g, P_B]
+        C = pack[g, P_C]
+        o = pack[g, P_O]
+        cz = pack[g, P_Z]
+        cr = pack[g, P_R]
+        cg = pack[g, P_G]
+        cb = pack[g, P_BL]
         kf = np.float32(k - k0)
-        r0, r1, h0, h1 = _box(mx, my, pack[g, 13], pack[g, 14], x0, x1, y0, y1)
+        r0, r1, h0, h1 = _box(mx, my, pack[g, P_EX], pack[g, P_EY], x0, x1, y0, y1)
         for py in range(r0, r1 + 1):
             r = py - y0
             if alive[r] == 0:
@@ -646,36 +633,54 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, out_feat, out_T, out_last, st
     for py in range(y0, y1):
         for px in range(x0, x1):
             p = np.uint64((py - y0) * TS + (px - x0))
-            out_feat[py, px, 0] = st[F_R + p]
-            out_feat[py, px, 1] = st[F_G + p]
-            out_feat[py, px, 2] = st[F_B + p]
-            out_feat[py, px, 3] = st[F_Z + p]
-            out_T[py, px] = abs(st[F_T + p])
+            Tf = abs(st[F_T + p])
+            a = ONE - Tf
+            accz = st[F_Z + p]
+            out_rgb[py, px, 0] = st[F_R + p] + Tf * bg[0]
+            out_rgb[py, px, 1] = st[F_G + p] + Tf * bg[1]
+            out_rgb[py, px, 2] = st[F_B + p] + Tf * bg[2]
+            out_depth[py, px] = accz / a if a > ZERO else ZERO
+            out_alpha[py, px] = a
+            out_T[py, px] = Tf
+            out_accz[py, px] = accz
             lf = st[F_L + p]
             out_last[py, px] = np.int32(k0 + np.int64(lf)) if lf >= ZERO else -1
     return nev
 
 
 @njit(parallel=True, **_OPTS)
-def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, n):
-    """Back-to-front gradient pass.  Returns per-Gaussian grads [n, NG] (see NG), in the
-    (depth-ordered) row order of ``pack``."""
+def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth,
+               v_alpha, perm, order, colors_per_visible, g_xy, g_abs, g_geom, g_col):
+    """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]).
+
+    Per depth rank j (Gaussian perm[j]) it writes g_geom[j] = dL/d(A, B, C, opacity, z)
+    and, at row perm[j] of the [N,...] arrays, g_xy = dL/dmeans2d and g_abs = the sums of
+    |dL/dmeans2d| over pixels (gsplat's absgrad); g_col = dL/d rgb at row perm[j] (or
+    order[j] when colors_per_visible).  Rows of culled Gaussians are left alone."""
     nw = wstart.shape[0] - 1
+    n = pack.shape[0]
     buf = np.zeros((nw, n, NG), np.float32)
     for w in prange(nw):
         st = np.empty(NPB * TS * TS + TS, np.float32)
         rowlast = np.empty(TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, st, buf, w,
-                      rowlast)
-    out = np.empty((n, NG), np.float32)
-    for i in prange(n):
-        for j in range(NG):
-            acc = buf[0, i, j]
-            for tt in range(1, nw):
-                acc += buf[tt, i, j]
-            out[i, j] = acc
-    return out
+            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth,
+                      v_alpha, st, buf, w, rowlast)
+    for j in prange(n):
+        for c in range(1, nw):  # sum the workers' partial sums into buf[0]
+            for k in range(NG):
+                buf[0, j, k] += buf[c, j, k]
+        for k in range(5):
+            g_geom[j, k] = buf[0, j, 2 + k]
+        i = perm[j]
+        g_xy[i, 0] = buf[0, j, 0]
+        g_xy[i, 1] = buf[0, j, 1]
+        g_abs[i, 0] = buf[0, j, 10]
+        g_abs[i, 1] = buf[0, j, 11]
+        ci = order[j] if colors_per_visible else i
+        g_col[ci, 0] = buf[0, j, 7]
+        g_col[ci, 1] = buf[0, j, 8]
+        g_col[ci, 2] = buf[0, j, 9]
 
 
 NPB = 12  # backward planes: T (running), T final, last, S r g b z, dL/dfeat r g b z, dL/dalpha
@@ -684,7 +689,8 @@ B_PX = np.uint64(256 * NPB)
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
-def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_alpha, st, buf, w, rowlast):
+def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth, v_alpha, st, buf,
+              w, rowlast):
     """One tile, back to front (see the scratch layout above): the transmittance in
     front of each Gaussian is recovered by division, S accumulates the colour behind it.
     The per-Gaussian sums over pixels are reassociated (vector reductions)."""
@@ -711,11 +717,23 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_al
                 st[B_TF + p] = Tf
                 st[B_L + p] = np.float32(lk - k0) if lk >= 0 else -ONE
                 kmax = max(kmax, lk)
-                st[B_F0 + p] = v_feat[py, px, 0]
-                st[B_F1 + p] = v_feat[py, px, 1]
-                st[B_F2 + p] = v_feat[py, px, 2]
-                st[B_F3 + p] = v_feat[py, px, 3]
-                st[B_VA + p] = v_alpha[py, px]
+                # rgb = acc + T bg, depth = accz / alpha, alpha = 1 - T: gradients w.r.t.
+                # the accumulated channels and alpha
+                vr = v_rgb[py, px, 0]
+                vg = v_rgb[py, px, 1]
+                vb = v_rgb[py, px, 2]
+                vd = v_depth[py, px]
+                a = ONE - Tf
+                va = v_alpha[py, px] - (vr * bg[0] + vg * bg[1] + vb * bg[2])
+                vz = ZERO
+                if a > ZERO:
+                    vz = vd / a
+                    va -= vz * (out_accz[py, px] / a)
+                st[B_F0 + p] = vr
+                st[B_F1 + p] = vg
+                st[B_F2 + p] = vb
+                st[B_F3 + p] = vz
+                st[B_VA + p] = va
             else:
                 st[B_T + p] = ONE
                 st[B_TF + p] = ONE
@@ -738,19 +756,16 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_al
         rowlast[r] = m
     for k in range(kmax, k0 - 1, -1):
         g = ids[k]
-        mx = pack[g, 0]
-        my = pack[g, 1]
-        A = pack[g, 2]
-        B = pack[g, 3]
-        C = pack[g, 4]
-        o = pack[g, 5]
-        q = pack[g, 6]
-        invA = pack[g, 7]
-        detc = pack[g, 8]
-        cr = pack[g, 9]
-        cg = pack[g, 10]
-        cb = pack[g, 11]
-        cz = pack[g, 12]
+        mx = pack[g, P_MX]
+        my = pack[g, P_MY]
+        A = pack[g, P_A]
+        B = pack[g, P_B]
+        C = pack[g, P_C]
+        o = pack[g, P_O]
+        cz = pack[g, P_Z]
+        cr = pack[g, P_R]
+        cg = pack[g, P_G]
+        cb = pack[g, P_BL]
         kf = np.float32(k - k0)
         gmx = ZERO
         gmy = ZERO
@@ -764,7 +779,7 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_al
         gz = ZERO
         amx = ZERO
         amy = ZERO
-        r0, r1, h0, h1 = _box(mx, my, pack[g, 13], pack[g, 14], x0, x1, y0, y1)
+        r0, r1, h0, h1 = _box(mx, my, pack[g, P_EX], pack[g, P_EY], x0, x1, y0, y1)
         hit = False
         for py in range(r0, r1 + 1):
             r = py - y0
@@ -827,9 +842,9 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, out_T, out_last, v_feat, v_al
             buf[w, g, 3] += gB
             buf[w, g, 4] += gC
             buf[w, g, 5] += go
-            buf[w, g, 6] += gr
-            buf[w, g, 7] += gg
-            buf[w, g, 8] += gb
-            buf[w, g, 9] += gz
+            buf[w, g, 6] += gz
+            buf[w, g, 7] += gr
+            buf[w, g, 8] += gg
+            buf[w, g, 9] += gb
             buf[w, g, 10] += amx
             buf[w, g, 11] += amy

@@ -1,18 +1,24 @@
-"""CPU backend: numba projection (with its VJP) + numba tile compositing (forward/backward).
+"""CPU backend: numba projection, binning and tile compositing, forward and backward.
 
-Pipeline of one call:
-  1. numba projection of all N Gaussians (float64 inside): depth, radii, conics, culling;
-  2. when a gradient is needed, the visible subset goes through ProjectGaussians, whose
-     backward is the numba VJP of the projection (means, quats, scales, opacities,
-     T_cam_world); SH colours are evaluated in torch (autograd);
-  3. binning: tile box per Gaussian, one stable radix sort by depth, one parallel
-     stable scatter into per-tile lists (so every tile list is depth ordered);
-  4. numba compositing of rgb + z (4 channels) per tile, statically balanced over the
-     worker threads; backward is the matching back-to-front pass.
+Pipeline of one call (numba kernels, no torch math on the hot path):
+  1. project_nograd: EWA projection of all N Gaussians (float64 inside): means2d, conics,
+     effective opacities, depths, radii (0 = culled);
+  2. binning: one radix argsort of the visible depths, one gather of the visible
+     Gaussians into depth-ordered 64-byte rows with their tile boxes (pack_sorted), one
+     parallel stable scatter into per-tile lists, a balanced static tile schedule;
+  3. raster_fwd: rgb + z compositing per tile, writing rgb, expected depth and alpha;
+  4. with gradients, two autograd nodes wrap the values computed above:
+     _Project (means, quats, scales, opacities, T_cam_world) -> (means2d [1,N,2],
+     geom [n,5]: conic, effective opacity and z per depth rank) and _Composite
+     (means2d, geom, colours, background) -> (rgb, depth, alpha).  Their backwards are
+     raster_bwd (back to front per tile) and project_bwd (the VJP of step 1); both write
+     straight into [N,...] gradient arrays, so no gather/scatter runs in torch.
+SH colours are evaluated in torch (autograd) on the visible Gaussians only.
 """
 
 from __future__ import annotations
 
+import weakref
 from typing import Optional
 
 import numba
@@ -25,139 +31,160 @@ from .sh import gaussian_rgb
 from .types import TILE_SIZE, Camera, Gaussians, Render, infer_sh_degree
 
 
-class _Binning:
-    """Per-call tile lists and schedule (numpy)."""
-
-    __slots__ = ("tile_start", "ids", "order", "sched", "wstart", "ntx", "nty", "W", "H", "n_isect", "n_evals")
-
-    def __init__(self, xy: np.ndarray, radii: np.ndarray, depth: np.ndarray, W: int, H: int):
-        n = xy.shape[0]
-        self.W, self.H = W, H
-        self.ntx = (W + TILE_SIZE - 1) // TILE_SIZE
-        self.nty = (H + TILE_SIZE - 1) // TILE_SIZE
-        ntiles = self.ntx * self.nty
-        nw = max(1, numba.get_num_threads())
-        rects = np.empty((n, 4), np.int32)
-        counts = np.empty(n, np.int64)
-        if n:
-            K.tile_rects(xy, radii, self.ntx, self.nty, rects, counts)
-            keys = np.ascontiguousarray(depth, dtype=np.float32).view(np.uint32)  # depth > 0: bits are monotone
-            self.order = K.radix_argsort_u32(keys)
-            self.tile_start, self.ids = K.bin_gaussians(rects[self.order], self.ntx, ntiles, nw * 4)
-        else:
-            self.order = np.zeros(0, np.int32)
-            self.tile_start = np.zeros(ntiles + 1, np.int64)
-            self.ids = np.zeros(0, np.int32)
-        self.n_isect = int(self.tile_start[-1])
-        self.n_evals = 0
-        self.sched, self.wstart = K.make_schedule(np.diff(self.tile_start), nw)
-
-
-def _composite_fwd(b: _Binning, pack: np.ndarray):
-    H, W = b.H, b.W
-    feat = np.empty((H, W, 4), np.float32)
-    T = np.empty((H, W), np.float32)
-    last = np.empty((H, W), np.int32)
-    evals = np.zeros(b.ntx * b.nty, np.int64)
-    K.raster_fwd(b.sched, b.wstart, b.tile_start, b.ids, pack, W, H, b.ntx, feat, T, last, evals)
-    b.n_evals = int(evals.sum())
-    return feat, T, last
-
-
-def _pack(xy, conic, opac, feat, order) -> np.ndarray:
-    """Packed rows (see _kernels) in depth order (one 64-byte row gather)."""
-    pack = np.empty((xy.shape[0], K.PK), np.float32)
-    if xy.shape[0]:
-        K.pack_gaussians(xy, conic, opac, feat, pack)
-        pack = K.permute_rows(pack, order)
-    return pack
-
-
-def _np(t: Tensor) -> np.ndarray:
+def _f32(t: Tensor) -> np.ndarray:
+    """float32 C-contiguous numpy view of a CPU tensor (a copy only when needed)."""
     return np.ascontiguousarray(t.detach().to(torch.float32).cpu().numpy())
 
 
-class _AbsGradHolder:
-    __slots__ = ("target", "vis_idx", "n")
+class _Frame:
+    """What one call computed (numpy) and its backward reads; holds no tensors, so the
+    autograd nodes that keep it form no reference cycle."""
 
-    def __init__(self, target: Tensor, vis_idx: Tensor, n: int):
-        self.target, self.vis_idx, self.n = target, vis_idx, n
+    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "xy", "conic", "op", "depth", "radii",
+                 "vis", "order", "perm", "pack", "tile_start", "ids", "sched", "wstart", "colors_per_visible",
+                 "bg", "rgb", "depth_img", "alpha", "T", "accz", "last", "n_evals")
+
+    @property
+    def n_isect(self) -> int:
+        return int(self.tile_start[-1])
 
 
-class RasterizeTiles(torch.autograd.Function):
-    """(means2d [n,2], conics [n,3], opacities [n], feats [n,4]) -> (feat image [H,W,4],
-    alpha [H,W]), with the binning fixed (non-differentiable)."""
+def _project(means, quats, scales, opac, cam_args, near, far, N) -> _Frame:
+    """Step 1 for all N Gaussians.  cam_args = (R [3,3] f64, t [3] f64, fx, fy, cx, cy, W, H,
+    antialiased)."""
+    W, H = cam_args[6], cam_args[7]
+    xy = np.zeros((N, 2), np.float32)
+    conic = np.zeros((N, 3), np.float32)
+    op = np.zeros(N, np.float32)
+    depth = np.zeros(N, np.float32)
+    radii = np.zeros((N, 2), np.int32)
+    if N:
+        R64, t64, fx, fy, cx, cy, _, _, aa = cam_args
+        K.project_nograd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, near, far, aa,
+                         xy, conic, op, depth, radii)
+    return frame_from_projection(xy, conic, op, depth, radii, W, H, cam_args)
+
+
+def frame_from_projection(xy, conic, op, depth, radii, W, H, cam_args=None) -> _Frame:
+    """A frame from projected Gaussians: xy [N,2], conic [N,3], op [N], depth [N] float32,
+    radii [N,2] int32 (0 = culled); sorts the visible ones by depth."""
+    fr = _Frame()
+    fr.W, fr.H, fr.N, fr.cam = W, H, xy.shape[0], cam_args
+    fr.ntx = (W + TILE_SIZE - 1) // TILE_SIZE
+    fr.nty = (H + TILE_SIZE - 1) // TILE_SIZE
+    fr.xy, fr.conic, fr.op, fr.depth, fr.radii = xy, conic, op, depth, radii
+    fr.vis = np.flatnonzero(radii[:, 0] > 0)
+    # depth >= near > 0 on visible Gaussians, so the float bits sort like the values
+    fr.order = K.radix_argsort_u32(np.ascontiguousarray(depth[fr.vis]).view(np.uint32))
+    return fr
+
+
+def _bin(fr: _Frame, colors: np.ndarray, colors_per_visible: bool) -> None:
+    """Step 2: depth-ordered packed rows and per-tile lists.  colors [N,3], or [n,3] in
+    the order of fr.vis when colors_per_visible."""
+    n = fr.vis.shape[0]
+    ntiles = fr.ntx * fr.nty
+    nw = max(1, numba.get_num_threads())
+    fr.colors_per_visible = colors_per_visible
+    fr.pack = np.empty((n, K.PK), np.float32)
+    fr.perm = np.empty(n, np.int64)
+    rects = np.empty((n, 4), np.int32)
+    K.pack_sorted(fr.vis, fr.order, fr.xy, fr.conic, fr.op, fr.depth, fr.radii, colors, colors_per_visible,
+                  fr.ntx, fr.nty, fr.pack, rects, fr.perm)
+    fr.tile_start, fr.ids = K.bin_gaussians(rects, fr.ntx, ntiles, nw * 4)
+    fr.sched, fr.wstart = K.make_schedule(np.diff(fr.tile_start), nw)
+
+
+def _composite(fr: _Frame, bg: np.ndarray) -> None:
+    """Step 3: rgb [H,W,3] (+ (1 - alpha) bg), expected depth [H,W], alpha [H,W]."""
+    H, W = fr.H, fr.W
+    fr.bg = bg
+    fr.rgb = np.empty((H, W, 3), np.float32)
+    fr.depth_img = np.empty((H, W), np.float32)
+    fr.alpha = np.empty((H, W), np.float32)
+    fr.T = np.empty((H, W), np.float32)
+    fr.accz = np.empty((H, W), np.float32)
+    fr.last = np.empty((H, W), np.int32)
+    evals = np.zeros(fr.ntx * fr.nty, np.int64)
+    K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
+                 fr.alpha, fr.T, fr.accz, fr.last, evals)
+    fr.n_evals = int(evals.sum())
+
+
+class _Project(torch.autograd.Function):
+    """(means [N,3], quats [N,4], scales [N,3], opacities [N], T_cam_world [4,4]) ->
+    (means2d [1,N,2], geom [n,5] = conic A B C, effective opacity, z per depth rank); the
+    values were computed by _project, the backward is the numba VJP."""
 
     @staticmethod
-    def forward(ctx, xy, conic, opac, feat, binning: _Binning, holder: Optional[_AbsGradHolder]):
-        pack = _pack(_np(xy), _np(conic), _np(opac), _np(feat), binning.order)
-        img, T, last = _composite_fwd(binning, pack)
-        ctx.binning, ctx.pack, ctx.T, ctx.last, ctx.holder = binning, pack, T, last, holder
-        ctx.n = xy.shape[0]
-        img_t = torch.from_numpy(img)
-        alpha_t = torch.from_numpy(1.0 - T)
-        return img_t, alpha_t
+    def forward(ctx, means, quats, scales, opac, Tcw, fr: _Frame):
+        ctx.set_materialize_grads(False)
+        ctx.save_for_backward(means, quats, scales, opac)
+        ctx.fr = fr
+        means2d = torch.from_numpy(fr.xy).unsqueeze(0)
+        geom = torch.from_numpy(fr.pack)[:, K.P_A:K.P_Z + 1]
+        return means2d, geom
 
     @staticmethod
-    def backward(ctx, v_img, v_alpha):
-        b: _Binning = ctx.binning
-        n = ctx.n
-        v_img = np.zeros((b.H, b.W, 4), np.float32) if v_img is None else _np(v_img)
-        v_alpha = np.zeros((b.H, b.W), np.float32) if v_alpha is None else _np(v_alpha)
-        if n == 0:
-            g = np.zeros((0, K.NG), np.float32)
-        else:
-            g_rank = K.raster_bwd(b.sched, b.wstart, b.tile_start, b.ids, ctx.pack, b.W, b.H, b.ntx,
-                                  ctx.T, ctx.last, v_img, v_alpha, n)
-            g = np.empty_like(g_rank)
-            g[b.order] = g_rank  # packed rows are in depth order
-        g = torch.from_numpy(g)
-        h = ctx.holder
-        if h is not None:
-            ab = torch.zeros(1, h.n, 2, dtype=torch.float32)
-            ab[0, h.vis_idx] = g[:, 10:12]
-            h.target.absgrad = ab
-        ctx.pack = ctx.T = ctx.last = ctx.binning = ctx.holder = None
-        return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:10], None, None
-
-
-class ProjectGaussians(torch.autograd.Function):
-    """numba EWA projection of the visible Gaussians with a hand-written VJP:
-    (means, quats, scales, opacities, T_cam_world) -> (means2d, conics, opacities_eff, z).
-    The forward values were computed by the detached projection already (passed in)."""
-
-    @staticmethod
-    def forward(ctx, means, quats, scales, opac, Tcw, cam_args, fwd_vals):
-        ctx.cam_args = cam_args
-        ctx.inputs = tuple(_np(t) for t in (means, quats, scales, opac))
-        xy, conic, op, z = (torch.from_numpy(v) for v in fwd_vals)
-        return xy, conic, op, z
-
-    @staticmethod
-    def backward(ctx, v_xy, v_conic, v_op, v_z):
-        means, quats, scales, opac = ctx.inputs
-        n = means.shape[0]
-        R64, t64, fx, fy, cx, cy, W, H, aa = ctx.cam_args
-
-        def arr(v, shape):
-            return np.zeros(shape, np.float32) if v is None else _np(v)
-
-        g_m = np.zeros((n, 3))
-        g_q = np.zeros((n, 4))
-        g_s = np.zeros((n, 3))
-        g_o = np.zeros(n)
-        g_Rt = np.zeros((n, 12))
-        if n:
-            K.project_bwd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, aa,
-                          arr(v_xy, (n, 2)), arr(v_conic, (n, 3)), arr(v_op, (n,)), arr(v_z, (n,)),
-                          g_m, g_q, g_s, g_o, g_Rt)
+    def backward(ctx, v_means2d, v_geom):
+        fr: _Frame = ctx.fr
+        means, quats, scales, opac = (_f32(t) for t in ctx.saved_tensors)
+        N, n = fr.N, fr.perm.shape[0]
+        R64, t64, fx, fy, cx, cy, W, H, aa = fr.cam
+        g_m = np.zeros((N, 3), np.float32)
+        g_q = np.zeros((N, 4), np.float32)
+        g_s = np.zeros((N, 3), np.float32)
+        g_o = np.zeros(N, np.float32)
+        g_pose = np.zeros((K.NCH_POSE, 12))
+        if n and (v_means2d is not None or v_geom is not None):
+            v_xy = np.zeros((N, 2), np.float32) if v_means2d is None else _f32(v_means2d.reshape(N, 2))
+            v_g = np.zeros((n, 5), np.float32) if v_geom is None else _f32(v_geom)
+            K.project_bwd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, aa, fr.perm, v_xy, v_g,
+                          g_m, g_q, g_s, g_o, g_pose)
+        s = g_pose.sum(0)
         gT = torch.zeros(4, 4, dtype=torch.float32)
-        s = g_Rt.sum(0)
-        gT[:3, :3] = torch.from_numpy(s[:9].reshape(3, 3)).float()
-        gT[:3, 3] = torch.from_numpy(s[9:]).float()
-        ctx.inputs = None
-        f = lambda a: torch.from_numpy(a).float()  # noqa: E731
-        return f(g_m), f(g_q), f(g_s), f(g_o), gT, None, None
+        gT[:3, :3] = torch.from_numpy(s[:9].reshape(3, 3))
+        gT[:3, 3] = torch.from_numpy(s[9:])
+        f = torch.from_numpy
+        return f(g_m), f(g_q), f(g_s), f(g_o), gT, None
+
+
+class _Composite(torch.autograd.Function):
+    """(means2d [N,2], geom [n,5], colours [N,3] or [n_vis,3], background [3] or None) ->
+    (rgb [H,W,3], depth [H,W], alpha [H,W]), with the binning of _bin fixed."""
+
+    @staticmethod
+    def forward(ctx, means2d, geom, colors, bg, fr: _Frame, absgrad_target):
+        ctx.set_materialize_grads(False)
+        ctx.fr = fr
+        ctx.ncol = colors.shape[0]
+        ctx.bg_grad = bg is not None and bg.requires_grad
+        ctx.target = weakref.ref(absgrad_target)
+        return torch.from_numpy(fr.rgb), torch.from_numpy(fr.depth_img), torch.from_numpy(fr.alpha)
+
+    @staticmethod
+    def backward(ctx, v_rgb, v_depth, v_alpha):
+        fr: _Frame = ctx.fr
+        H, W, N, n = fr.H, fr.W, fr.N, fr.perm.shape[0]
+        v_rgb = np.zeros((H, W, 3), np.float32) if v_rgb is None else _f32(v_rgb)
+        v_depth = np.zeros((H, W), np.float32) if v_depth is None else _f32(v_depth)
+        v_alpha = np.zeros((H, W), np.float32) if v_alpha is None else _f32(v_alpha)
+        g_xy = np.zeros((N, 2), np.float32)
+        g_abs = np.zeros((N, 2), np.float32)
+        g_geom = np.zeros((n, 5), np.float32)
+        g_col = np.zeros((ctx.ncol, 3), np.float32)
+        if n:
+            K.raster_bwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, fr.bg, fr.T, fr.accz,
+                         fr.last, v_rgb, v_depth, v_alpha, fr.perm, fr.order, fr.colors_per_visible,
+                         g_xy, g_abs, g_geom, g_col)
+        target = ctx.target()
+        if target is not None:
+            target.absgrad = torch.from_numpy(g_abs).unsqueeze(0)  # gsplat's absgrad, [1,N,2]
+        g_bg = None
+        if ctx.bg_grad:  # rgb = acc + T bg
+            g_bg = torch.from_numpy((v_rgb * fr.T[..., None]).sum((0, 1), dtype=np.float64).astype(np.float32))
+        f = torch.from_numpy
+        return f(g_xy), f(g_geom), f(g_col), g_bg, None, None
 
 
 def rasterize_cpu(
@@ -176,78 +203,47 @@ def rasterize_cpu(
     f32 = torch.float32
     means, quats, scales = g.means.to(f32), g.quats.to(f32), g.scales.to(f32)
     opac, colors = g.opacities.to(f32), g.colors.to(f32)
-    Tcw, Kmat = cam.T_cam_world.to(f32), cam.K.detach().to(f32).cpu()
+    Tcw = cam.T_cam_world.to(f32)
     N = means.shape[0]
-    tensors = (means, quats, scales, opac, colors, Tcw)
-    need_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    bg_t = None if background is None else background.to(f32).reshape(3)
+    need_grad = torch.is_grad_enabled() and any(
+        t.requires_grad for t in (means, quats, scales, opac, colors, Tcw) + (() if bg_t is None else (bg_t,)))
 
-    # 1. detached projection of everything (numba)
     Tn = Tcw.detach().to(torch.float64).cpu().numpy()
-    xy = np.zeros((N, 2), np.float32)
-    conic = np.zeros((N, 3), np.float32)
-    op_eff = np.zeros(N, np.float32)
-    depth = np.zeros(N, np.float32)
-    radii = np.zeros((N, 2), np.int32)
-    R64, t64 = np.ascontiguousarray(Tn[:3, :3]), np.ascontiguousarray(Tn[:3, 3])
-    fx, fy, cx, cy = float(Kmat[0, 0]), float(Kmat[1, 1]), float(Kmat[0, 2]), float(Kmat[1, 2])
-    if N:
-        K.project_nograd(_np(means), _np(quats), _np(scales), _np(opac), R64, t64, fx, fy, cx, cy, W, H,
-                         float(cam.near), float(cam.far), mode == "antialiased", xy, conic, op_eff, depth, radii)
-    vis_np = np.flatnonzero(radii[:, 0] > 0)
-    vis_idx = torch.from_numpy(vis_np.astype(np.int64))
-    n = vis_np.shape[0]
-    radii_t = torch.from_numpy(radii)
-    depths_t = torch.from_numpy(depth)
+    Kn = cam.K.detach().to(torch.float64).cpu().numpy()
+    cam_args = (np.ascontiguousarray(Tn[:3, :3]), np.ascontiguousarray(Tn[:3, 3]), float(Kn[0, 0]), float(Kn[1, 1]),
+                float(Kn[0, 2]), float(Kn[1, 2]), W, H, mode == "antialiased")
+    fr = _project(_f32(means), _f32(quats), _f32(scales), _f32(opac), cam_args, float(cam.near), float(cam.far), N)
 
-    xy_v, rad_v, z_v = xy[vis_np], radii[vis_np], depth[vis_np]
-    binning = _Binning(xy_v, rad_v, z_v, W, H)
-
-    bg = None if background is None else background.to(f32).reshape(3)
-    if need_grad:
-        sel = lambda t: t.index_select(0, vis_idx)  # noqa: E731
-        # numba projection (float64 inside: the 2D covariance and its determinant lose
-        # digits to cancellation for thin Gaussians in float32) with its own VJP
-        cam_args = (R64, t64, fx, fy, cx, cy, W, H, mode == "antialiased")
-        fwd_vals = (xy[vis_np], conic[vis_np], op_eff[vis_np], depth[vis_np])
-        m2d_v, conics_v, op_v, z_t = ProjectGaussians.apply(sel(means), sel(quats), sel(scales), sel(opac), Tcw,
-                                                            cam_args, fwd_vals)
-        means2d_b = torch.zeros(1, N, 2, dtype=f32).index_copy(1, vis_idx, m2d_v[None])
-        means2d = means2d_b[0]
-        xy_in = means2d.index_select(0, vis_idx)
-        rgb_v = gaussian_rgb(sel(colors), sel(means), Tcw, deg)
-        feat_v = torch.cat([rgb_v, z_t[:, None]], -1)
-        holder = _AbsGradHolder(means2d_b, vis_idx, N)
-        img, alpha = RasterizeTiles.apply(xy_in, conics_v, op_v, feat_v, binning, holder)
-        conics_out = torch.zeros(1, N, 3, dtype=f32).index_copy(1, vis_idx, conics_v.detach()[None])
-        opac_out = torch.zeros(1, N, dtype=f32).index_copy(1, vis_idx, op_v.detach()[None])
+    # colours of the visible Gaussians: RGB rows are read in place, SH is evaluated in torch
+    vis_t = None
+    if deg is None:
+        col_t, per_visible = colors, False
     else:
-        with torch.no_grad():
-            if deg is None:
-                rgb_v = colors.index_select(0, vis_idx)
-            else:
-                rgb_v = gaussian_rgb(colors.index_select(0, vis_idx), means.index_select(0, vis_idx), Tcw, deg)
-            feat_np = np.empty((n, 4), np.float32)
-            feat_np[:, :3] = _np(rgb_v)
-            feat_np[:, 3] = z_v
-            pack = _pack(xy_v, conic[vis_np], op_eff[vis_np], feat_np, binning.order)
-            img_np, T_np, _ = _composite_fwd(binning, pack)
-            img = torch.from_numpy(img_np)
-            alpha = torch.from_numpy(1.0 - T_np)
-            means2d = torch.from_numpy(xy)
-            means2d_b = means2d[None]
-            conics_out = torch.from_numpy(conic)[None]
-            opac_out = torch.from_numpy(op_eff)[None]
+        vis_t = torch.from_numpy(fr.vis)
+        with torch.set_grad_enabled(need_grad):
+            col_t = gaussian_rgb(colors.index_select(0, vis_t), means.index_select(0, vis_t), Tcw, deg)
+        per_visible = True
+    _bin(fr, _f32(col_t), per_visible)
+    _composite(fr, np.zeros(3, np.float32) if bg_t is None else _f32(bg_t))
 
-    rgb = img[..., :3]
-    if bg is not None:
-        rgb = rgb + (1.0 - alpha)[..., None] * bg
-    depth_img = torch.where(alpha > 0, img[..., 3] / torch.clamp(alpha, min=1e-10), torch.zeros_like(alpha))
+    if need_grad:
+        means2d_b, geom = _Project.apply(means, quats, scales, opac, Tcw, fr)
+        means2d = means2d_b[0]
+        rgb, depth_img, alpha = _Composite.apply(means2d, geom, col_t, bg_t, fr, means2d_b)
+    else:
+        means2d = torch.from_numpy(fr.xy)
+        means2d_b = means2d[None]
+        rgb, depth_img, alpha = (torch.from_numpy(a) for a in (fr.rgb, fr.depth_img, fr.alpha))
+
+    radii_t = torch.from_numpy(fr.radii)
+    depths_t = torch.from_numpy(fr.depth)
     return Render(
         rgb=rgb,
         depth=depth_img,
         alpha=alpha,
         means2d=means2d,
-        radii=radii_t.max(dim=-1).values,
+        radii=torch.from_numpy(fr.radii.max(axis=1)),
         depths=depths_t,
         info=dict(
             means2d=means2d_b,
@@ -258,13 +254,13 @@ def rasterize_cpu(
             gaussian_ids=None,
             camera_ids=None,
             depths=depths_t[None],
-            conics=conics_out,
-            opacities=opac_out,
+            conics=torch.from_numpy(fr.conic)[None],
+            opacities=torch.from_numpy(fr.op)[None],
             tile_size=TILE_SIZE,
-            tile_width=binning.ntx,
-            tile_height=binning.nty,
-            n_isect=binning.n_isect,
-            n_evals=binning.n_evals,  # (Gaussian, pixel) pairs visited by the forward kernel
+            tile_width=fr.ntx,
+            tile_height=fr.nty,
+            n_isect=fr.n_isect,
+            n_evals=fr.n_evals,  # (Gaussian, pixel) pairs visited by the forward kernel
             backend="cpu",
         ),
     )

@@ -151,8 +151,7 @@ def test_grad_path_equals_nograd_path():
 def test_compositing_kernel_exact_inputs():
     """Same 2D inputs into the numba compositing and the dense reference: the kernel itself
     agrees to float32 round-off (the full-pipeline tests add projection round-off)."""
-    from gsmap.render.cpu import RasterizeTiles, _Binning
-    from gsmap.render import _kernels as K
+    from gsmap.render import cpu as C
 
     g, cam = edge_case_scene(6)
     rr = rasterize(g, cam, backend="reference")
@@ -162,22 +161,35 @@ def test_compositing_kernel_exact_inputs():
     conic = p["conics"][0].detach()[vis].contiguous()
     op = p["opacities"][0].detach()[vis].contiguous()
     z = rr.depths.detach()[vis].contiguous()
-    feat = torch.cat([g.colors[vis], z[:, None]], -1).contiguous()
+    rgb = g.colors[vis].contiguous()
     radii = p["radii"][0][vis].contiguous()
-    b = _Binning(xy.numpy(), radii.numpy(), z.numpy(), cam.width, cam.height)
-    leaves_ = [t.clone().requires_grad_() for t in (xy, conic, op, feat)]
-    img, alpha = RasterizeTiles.apply(*leaves_, b, None)
-    ref_leaves = [t.clone().requires_grad_() for t in (xy, conic, op, feat)]
-    img_r, alpha_r = composite_reference(ref_leaves[0], ref_leaves[1], ref_leaves[3], ref_leaves[2], z, radii,
-                                         cam.width, cam.height)
-    torch.testing.assert_close(img, img_r, atol=2e-6, rtol=5e-6)  # depth channel in metres: a few ulp
-    torch.testing.assert_close(alpha, alpha_r, atol=5e-6, rtol=0)
+    fr = C.frame_from_projection(xy.numpy(), conic.numpy(), op.numpy(), z.numpy(), radii.numpy(),
+                                 cam.width, cam.height)
+    C._bin(fr, rgb.numpy(), False)
+    C._composite(fr, torch.zeros(3).numpy())
+    perm = torch.from_numpy(fr.perm)
+    assert torch.equal(torch.sort(perm).values, torch.arange(xy.shape[0]))  # every visible one, once
+    geom = torch.cat([conic, op[:, None], z[:, None]], -1)[perm]  # depth-rank order
+    xy_l, geom_l, rgb_l = (t.clone().requires_grad_() for t in (xy, geom, rgb))
+    out = C._Composite.apply(xy_l, geom_l, rgb_l, None, fr, xy_l)
+    ref_l = [t.clone().requires_grad_() for t in (xy, conic, op, rgb, z)]
+    feat_r = torch.cat([ref_l[3], ref_l[4][:, None]], -1)
+    img_r, alpha_r = composite_reference(ref_l[0], ref_l[1], feat_r, ref_l[2], z, radii, cam.width, cam.height)
+    depth_r = torch.where(alpha_r > 0, img_r[..., 3] / alpha_r.clamp(min=1e-10), torch.zeros_like(alpha_r))
+    torch.testing.assert_close(out[0], img_r[..., :3], atol=2e-6, rtol=5e-6)
+    torch.testing.assert_close(out[2], alpha_r, atol=5e-6, rtol=0)
+    torch.testing.assert_close(out[1] * out[2], img_r[..., 3], atol=2e-6, rtol=5e-6)  # depth in metres: a few ulp
     w = loss_weights(cam.height, cam.width)
-    wf = torch.cat([w[0], w[1][..., None]], -1)
-    ((img * wf).sum() + (alpha * w[2]).sum()).backward()
-    ((img_r * wf).sum() + (alpha_r * w[2]).sum()).backward()
-    for name, a, r in zip(("means2d", "conics", "opacities", "feats"), leaves_, ref_leaves):
-        assert_grad_close(a.grad, r.grad, name, rel=1e-4)
+    scalar_loss(type(rr)(out[0], out[1], out[2], None, None, None), w).backward()
+    scalar_loss(type(rr)(img_r[..., :3], depth_r, alpha_r, None, None, None), w).backward()
+    g_geom = torch.empty_like(geom_l.grad)
+    g_geom[perm] = geom_l.grad  # back to the order of the visible Gaussians
+    assert_grad_close(xy_l.grad, ref_l[0].grad, "means2d", rel=1e-4)
+    assert_grad_close(g_geom[:, :3], ref_l[1].grad, "conics", rel=1e-4)
+    assert_grad_close(g_geom[:, 3], ref_l[2].grad, "opacities", rel=1e-4)
+    assert_grad_close(rgb_l.grad, ref_l[3].grad, "colors", rel=1e-4)
+    assert_grad_close(g_geom[:, 4], ref_l[4].grad, "depth channel", rel=1e-4)
+    assert xy_l.absgrad.shape == (1, xy.shape[0], 2) and torch.all(xy_l.absgrad[0] >= xy_l.grad.abs())
 
 
 def test_thread_count_does_not_change_forward():
