@@ -35,6 +35,27 @@ def read_rgb(path: str | Path) -> np.ndarray:
     return np.ascontiguousarray(img, dtype=np.float32) / scale
 
 
+# EXIF orientations that turn the stored image by 90 degrees (width and height swap when applied).
+_TRANSPOSED = {5, 6, 7, 8}
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """(width, height) of an image as it is displayed (EXIF orientation applied),
+    from its header only: nothing is decoded, so a huge image costs nothing."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("image not found", path)
+    try:
+        with Image.open(path) as im:
+            w, h = im.size
+            orientation = im.getexif().get(0x0112, 1) if im.format in ("JPEG", "PNG", "WEBP", "TIFF") else 1
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        raise InputError("not a readable image (corrupt or unsupported format)", path) from None
+    return (h, w) if orientation in _TRANSPOSED else (w, h)
+
+
 def _refuse_truncated(path: Path) -> None:
     """Catch truncated PNG/JPEG files before libpng/libjpeg print their own
     messages to stderr (the user gets one line from us instead)."""

@@ -127,7 +127,10 @@ def evaluate(map_dir: Path, queries_dir: Path, out_dir: Path, *, configs: dict[s
         for img_path, T_gt in it:
             image = read_rgb(img_path)
             t0 = time.perf_counter()
-            res = session.locate(image, query_name=img_path.name)
+            try:
+                res = session.locate(image, query_name=img_path.name)
+            except InputError as e:   # e.g. a query whose size does not fit the map's camera
+                raise InputError(e.problem, img_path, e.hint) from None
             dt = time.perf_counter() - t0
             row = {"query": img_path.name, "status": res["status"], "reason": res.get("reason"),
                    "iterations": res.get("num_iterations", 0), "time_s": dt, "timings_ms": res["timings_ms"],

@@ -100,6 +100,9 @@ def scaled_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[
     return scale_intrinsics(K, to_size[0] / from_size[0], to_size[1] / from_size[1])
 
 
+MAX_QUERY_PIXELS = 40_000_000
+
+
 def query_camera(image: np.ndarray, K: np.ndarray | None, K_map: np.ndarray,
                  size_map: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int]]:
     """(K [3,3], (w, h)) of a query image [H,W,3]: the given K, else the map's K,
@@ -107,6 +110,12 @@ def query_camera(image: np.ndarray, K: np.ndarray | None, K_map: np.ndarray,
     h, w = image.shape[:2]
     size_q = (w, h)
     if K is None:
+        # A resized image of the map's camera keeps its aspect ratio; a portrait one
+        # (an EXIF-rotated or cropped photo) is not that camera: scaling K would stretch it.
+        if abs(np.log((w / h) / (size_map[0] / size_map[1]))) > np.log(1.1):
+            raise InputError(f"query is {w}x{h} (EXIF orientation applied) but the map's camera is "
+                             f"{size_map[0]}x{size_map[1]}: not the same aspect ratio, so the map's K does not fit",
+                             hint="give this image's own intrinsics with --intrinsics, or un-rotate / un-crop it")
         K = K_map if size_q == size_map else scaled_intrinsics(K_map, size_map, size_q)
     return np.asarray(K, dtype=np.float64), size_q
 
@@ -331,15 +340,21 @@ def locate(map_dir: str | Path, query_path: str | Path, config: LocateConfig | N
            K: np.ndarray | None = None, prior_xyz: np.ndarray | None = None,
            prior_radius: float | None = None) -> dict[str, Any]:
     """Library entry of `gsmap locate`: load the map, localize one image file."""
-    from gsmap.io.images import read_rgb
+    from gsmap.io.images import image_size, read_rgb
 
     query_path = Path(query_path)
+    w, h = image_size(query_path)        # from the header: a huge image is refused before it is decoded
+    if min(w, h) < 16:
+        raise InputError(f"image too small ({w}x{h}) to localize", query_path)
+    if w * h > MAX_QUERY_PIXELS:
+        raise InputError(f"image too large ({w}x{h}); resize it below 40 Mpx", query_path)
     image = read_rgb(query_path)
-    if min(image.shape[:2]) < 16:
-        raise InputError(f"image too small ({image.shape[1]}x{image.shape[0]}) to localize", query_path)
-    if image.shape[0] * image.shape[1] > 40_000_000:
-        raise InputError(f"image too large ({image.shape[1]}x{image.shape[0]}); resize it below 40 Mpx", query_path)
     session = LocateSession(map_dir, config)
-    res = session.locate(image, K=K, prior_xyz=prior_xyz, prior_radius=prior_radius, query_name=str(query_path))
+    try:
+        res = session.locate(image, K=K, prior_xyz=prior_xyz, prior_radius=prior_radius, query_name=str(query_path))
+    except InputError as e:
+        if e.path is None:
+            raise InputError(e.problem, query_path, e.hint) from None
+        raise
     res["timings_ms"]["load"] = round(session.load_ms, 2)
     return res
