@@ -99,15 +99,20 @@ class SceneGraph:
                 dirs = dirs @ w.R_world_local.detach()    # into the node frame: SH live there
             dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-9)
             deg = node.gaussians.sh_degree if sh_degree is None else min(sh_degree, node.gaussians.sh_degree)
-            rgb = eval_sh(w.sh, dirs, deg)
             n = w.means.shape[0]
-            parts.append((w.means, w.quats, torch.exp(w.log_scales), torch.sigmoid(w.opacity_logits), rgb, w.log_scales))
+            parts.append((w.means, w.quats, w.log_scales, w.opacity_logits, w.sh, dirs, deg))
             slices.append((node, start, n, idx))
             start += n
         if not parts:
             return None, slices
-        cat = [torch.cat([p[i] for p in parts]) for i in range(6)]
-        return cat, slices
+        means, quats, log_scales, logits = (torch.cat([p[i] for p in parts]) for i in range(4))
+        if len({(p[4].shape[1:], p[6]) for p in parts}) == 1:
+            # One SH evaluation for all nodes (a graph has ~15 of them; per-node calls
+            # cost more in op dispatch than in arithmetic).
+            rgb = eval_sh(torch.cat([p[4] for p in parts]), torch.cat([p[5] for p in parts]), parts[0][6])
+        else:
+            rgb = torch.cat([eval_sh(p[4], p[5], p[6]) for p in parts])
+        return [means, quats, torch.exp(log_scales), torch.sigmoid(logits), rgb, log_scales], slices
 
     def render(self, T_world_cam, K, width: int, height: int, *, t: float | None = None, static: bool = False,
                sh_degree: int | None = None, backend: str = "cpu", near: float = 0.1, far: float = 2000.0,

@@ -19,18 +19,17 @@ def ssim_map(a: torch.Tensor, b: torch.Tensor, window: int = 11, sigma: float = 
     y = b.permute(2, 0, 1)[None]
     g = _gauss_window(window, sigma).to(a)
     C = x.shape[1]
-    wx = g.reshape(1, 1, 1, -1).repeat(C, 1, 1, 1)
-    wy = g.reshape(1, 1, -1, 1).repeat(C, 1, 1, 1)
+    # The five local statistics in one separable blur of a 5C-channel stack (two
+    # conv calls instead of ten: the per-call overhead dominated at 621x188).
+    stack = torch.cat([x, y, x * x, y * y, x * y], 1)
+    wx = g.reshape(1, 1, 1, -1).repeat(5 * C, 1, 1, 1)
+    wy = g.reshape(1, 1, -1, 1).repeat(5 * C, 1, 1, 1)
     pad = window // 2
-
-    def blur(t: torch.Tensor) -> torch.Tensor:
-        t = F.conv2d(t, wx, padding=(0, pad), groups=C)
-        return F.conv2d(t, wy, padding=(pad, 0), groups=C)
-
-    mx, my = blur(x), blur(y)
-    sxx = blur(x * x) - mx * mx
-    syy = blur(y * y) - my * my
-    sxy = blur(x * y) - mx * my
+    blurred = F.conv2d(F.conv2d(stack, wx, padding=(0, pad), groups=5 * C), wy, padding=(pad, 0), groups=5 * C)
+    mx, my, bxx, byy, bxy = blurred.split(C, 1)
+    sxx = bxx - mx * mx
+    syy = byy - my * my
+    sxy = bxy - mx * my
     C1, C2 = 0.01 ** 2, 0.03 ** 2
     s = ((2 * mx * my + C1) * (2 * sxy + C2)) / ((mx * mx + my * my + C1) * (sxx + syy + C2))
     return s[0].mean(0)

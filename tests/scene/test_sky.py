@@ -48,3 +48,29 @@ def test_pixel_directions_follow_camera_rotation():
     R = torch.tensor([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])  # camera z -> world +x
     d = pixel_directions(K, R, 3, 3).reshape(3, 3, 3)
     torch.testing.assert_close(d[1, 1], torch.tensor([1.0, 0.0, 0.0]))
+
+
+def test_numba_lookup_equals_torch_formulation_values_and_gradients():
+    from gsmap.scene.sky import sample_cubemap_torch
+
+    gen = torch.Generator().manual_seed(0)
+    R = 8
+    cm = torch.rand(6, R, R, 3, generator=gen)
+    d = torch.randn(4000, 3, generator=gen)
+    # exact ties between axes and face borders, where the face rule decides
+    d[:6] = torch.tensor([[1.0, 1, 0], [1, 0, 1], [0, 1, 1], [-1, -1, -1], [1, 1e-9, -1], [0, 0, 1]])
+    a = cm.clone().requires_grad_(True)
+    b = cm.clone().requires_grad_(True)
+    out_fast, out_ref = sample_cubemap(a, d), sample_cubemap_torch(b, d)
+    torch.testing.assert_close(out_fast, out_ref, atol=1e-6, rtol=1e-5)
+    w = torch.rand(out_ref.shape, generator=gen)
+    (out_fast * w).sum().backward()
+    (out_ref * w).sum().backward()
+    torch.testing.assert_close(a.grad, b.grad, atol=1e-5, rtol=1e-5)
+
+
+def test_directions_with_gradient_use_the_differentiable_path():
+    cm = torch.rand(6, 4, 4, 3)
+    d = torch.tensor([[0.2, -0.1, 1.0]], requires_grad=True)
+    sample_cubemap(cm, d).sum().backward()
+    assert d.grad is not None and torch.isfinite(d.grad).all()
