@@ -97,9 +97,11 @@ def _quat_rot(qw, qx, qy, qz):
 
 @njit(parallel=True, **_OPTS)
 def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, near, far, antialiased,
-                   xy, conic, opac, depth, radii):
-    """EWA projection of all N Gaussians (float64 inside, float32 out).  radii[i] = 0
-    marks culled ones.  Rcw [3,3], tcw [3] float64."""
+                   colors, rows, radii):
+    """EWA projection of all N Gaussians (float64 inside, float32 out) into rows [N,PK]
+    (layout of the module doc; colour columns copied from colors [N,3] unless it has no
+    rows, zero for culled Gaussians except the depth) and radii [N,2] int32 (0 = culled).
+    Rcw [3,3], tcw [3] float64."""
     n = means.shape[0]
     # gsplat's principal point is ours + 0.5
     tanx = 0.5 * W / fx
@@ -113,7 +115,9 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         x = Rcw[0, 0] * mx + Rcw[0, 1] * my + Rcw[0, 2] * mz + tcw[0]
         y = Rcw[1, 0] * mx + Rcw[1, 1] * my + Rcw[1, 2] * mz + tcw[1]
         z = Rcw[2, 0] * mx + Rcw[2, 1] * my + Rcw[2, 2] * mz + tcw[2]
-        depth[i] = z
+        for c in range(PK):
+            rows[i, c] = ZERO
+        rows[i, P_Z] = z
         radii[i, 0] = 0
         radii[i, 1] = 0
         if not (z >= near and z <= far):
@@ -169,25 +173,62 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         v = fy * y * rz + cy
         if u + 0.5 + rx <= 0 or u + 0.5 - rx >= W or v + 0.5 + ry <= 0 or v + 0.5 - ry >= H:
             continue
-        xy[i, 0] = u
-        xy[i, 1] = v
-        conic[i, 0] = c11 / det
-        conic[i, 1] = -c01 / det
-        conic[i, 2] = c00 / det
-        opac[i] = o
+        _write_row(rows, i, u, v, c11 / det, -c01 / det, c00 / det, o)
+        if colors.shape[0]:
+            rows[i, P_R] = colors[i, 0]
+            rows[i, P_G] = colors[i, 1]
+            rows[i, P_BL] = colors[i, 2]
         radii[i, 0] = np.int32(rx)
         radii[i, 1] = np.int32(ry)
 
 
+@njit(inline="always")
+def _write_row(rows, i, u, v, A64, B64, C64, o64):
+    """Means, conic, opacity and ellipse half extents of row i, rounded to float32 first
+    (the extents are computed from the float32 values the compositing uses)."""
+    A = np.float32(A64)
+    B = np.float32(B64)
+    C = np.float32(C64)
+    o = np.float32(o64)
+    rows[i, P_MX] = u
+    rows[i, P_MY] = v
+    rows[i, P_A] = A
+    rows[i, P_B] = B
+    rows[i, P_C] = C
+    rows[i, P_O] = o
+    detc = A * C - B * B
+    q = np.float32(0.0)
+    if o >= ALPHA_THR:
+        q = np.float32(2.0) * np.log(o * np.float32(255.0))
+        q = q * np.float32(1.001) + np.float32(0.05)  # margin: superset of alpha >= 1/255
+    if A > 0 and detc > 0:  # half extents of the ellipse: sqrt(q cov_xx), sqrt(q cov_yy)
+        rows[i, P_EX] = np.sqrt(q * C / detc)
+        rows[i, P_EY] = np.sqrt(q * A / detc)
+    else:  # degenerate: no pruning inside the tile
+        rows[i, P_EX] = np.float32(np.inf)
+        rows[i, P_EY] = np.float32(np.inf)
+
+
 @njit(parallel=True, **_OPTS)
-def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, antialiased, perm,
+def rows_from_projection(xy, conic, opac, depth, rows):
+    """rows [N,PK] from separate projected values (xy [N,2], conic [N,3], opac [N], depth
+    [N]), as project_nograd writes them; colour columns zero."""
+    for i in prange(xy.shape[0]):
+        for c in range(PK):
+            rows[i, c] = ZERO
+        _write_row(rows, i, xy[i, 0], xy[i, 1], conic[i, 0], conic[i, 1], conic[i, 2], opac[i])
+        rows[i, P_Z] = depth[i]
+
+
+@njit(parallel=True, **_OPTS)
+def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, antialiased, vis,
                 v_xy, v_geom, g_means, g_quats, g_scales, g_opac, g_pose):
-    """VJP of the projection of the visible Gaussians perm [n] (depth ranks -> indices
-    into the N inputs), float64 inside.  v_xy [N,2] is dL/dmeans2d, v_geom [n,5] dL/d(A, B,
-    C, opacity, z) per depth rank.  Writes rows perm of g_means [N,3], g_quats [N,4],
-    g_scales [N,3], g_opac [N] (float32, the other rows are left alone) and per-chunk
-    pose sums g_pose [NCH_POSE,12] (dL/dR row-major, then dL/dt; sum them)."""
-    n = perm.shape[0]
+    """VJP of the projection of the visible Gaussians vis [n] (ascending indices into the
+    N inputs), float64 inside.  v_xy [N,2] is dL/dmeans2d, v_geom [N,5] dL/d(A, B, C,
+    opacity, z).  Writes rows vis of g_means [N,3], g_quats [N,4], g_scales [N,3], g_opac
+    [N] (float32; the other rows are left alone) and per-chunk pose sums g_pose
+    [NCH_POSE,12] (dL/dR row-major, then dL/dt; sum them)."""
+    n = vis.shape[0]
     nch = NCH_POSE
     scratch = np.empty((nch, 48))
     g_pose[:, :] = 0.0
@@ -199,8 +240,8 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
     lyn = (cy + 0.5) / fy + 0.3 * tany
     for ch in prange(nch):
       scr = scratch[ch]
-      for j in range(ch * n // nch, (ch + 1) * n // nch):
-          i = perm[j]
+      for k in range(ch * n // nch, (ch + 1) * n // nch):
+          i = vis[k]
           mu0, mu1, mu2 = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
           x = Rcw[0, 0] * mu0 + Rcw[0, 1] * mu1 + Rcw[0, 2] * mu2 + tcw[0]
           y = Rcw[1, 0] * mu0 + Rcw[1, 1] * mu1 + Rcw[1, 2] * mu2 + tcw[1]
@@ -244,11 +285,11 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
           det = c00b * c11b - c01 * c01
           X00, X01, X11 = c11b / det, -c01 / det, c00b / det
           o = np.float64(opac_in[i])
-          vo = np.float64(v_geom[j, 3])
+          vo = np.float64(v_geom[i, 3])
           # conic = inv(cov2d_blur): dL/dCov = -X G X, G symmetric with G01 = vB / 2
-          G00 = np.float64(v_geom[j, 0])
-          G01 = 0.5 * np.float64(v_geom[j, 1])
-          G11 = np.float64(v_geom[j, 2])
+          G00 = np.float64(v_geom[i, 0])
+          G01 = 0.5 * np.float64(v_geom[i, 1])
+          G11 = np.float64(v_geom[i, 2])
           # P = G X
           P00 = G00 * X00 + G01 * X01
           P01 = G00 * X01 + G01 * X11
@@ -303,7 +344,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
           vv = np.float64(v_xy[i, 1])
           vx += fx * rz * vu
           vy += fy * rz * vv
-          vz += -fx * x * rz * rz * vu - fy * y * rz * rz * vv + np.float64(v_geom[j, 4])
+          vz += -fx * x * rz * rz * vu - fy * y * rz * rz * vv + np.float64(v_geom[i, 4])
           # p = R mu + t
           for c in range(3):
               g_means[i, c] = Rcw[0, c] * vx + Rcw[1, c] * vy + Rcw[2, c] * vz
@@ -409,62 +450,43 @@ def bin_gaussians(rects, ntx, ntiles, nchunks):
 
 
 @njit(parallel=True, **_OPTS)
-def pack_sorted(vis, order, xy, conic, opac, depth, radii, colors, colors_per_visible, ntx, nty, pack, rects,
-                perm):
-    """Gather the visible Gaussians into depth order in one pass.
+def pack_sorted(vis, order, rows, radii, colors, colors_per_visible, ntx, nty, pack, rects, perm, rank):
+    """Gather the visible Gaussians into depth order: one 64-byte row each.
 
     vis [n] indices of the visible Gaussians, order [n] their depth argsort (positions in
-    vis); colors [N,3] (or [n,3] in vis order when colors_per_visible).  Writes pack
-    [n,PK] rows (see module doc), rects [n,4] gsplat isect_tiles boxes [x0,x1) x [y0,y1)
-    and perm [n] (depth rank -> Gaussian index)."""
+    vis).  colors [n,3] in vis order when colors_per_visible (else the colours are in
+    rows already).  Writes pack [n,PK] (rows[vis[order]]), rects [n,4] gsplat isect_tiles
+    boxes [x0,x1) x [y0,y1), perm [n] (depth rank -> Gaussian index) and rank [n]
+    (position in vis -> depth rank)."""
     n = order.shape[0]
     for j in prange(n):
         k = order[j]
         i = vis[k]
         perm[j] = i
-        ci = k if colors_per_visible else i
-        A = np.float32(conic[i, 0])
-        B = np.float32(conic[i, 1])
-        C = np.float32(conic[i, 2])
-        o = np.float32(opac[i])
-        detc = A * C - B * B
-        q = np.float32(0.0)
-        if o >= ALPHA_THR:
-            q = np.float32(2.0) * np.log(o * np.float32(255.0))
-            q = q * np.float32(1.001) + np.float32(0.05)  # margin: superset of alpha >= 1/255
-        pack[j, P_MX] = xy[i, 0]
-        pack[j, P_MY] = xy[i, 1]
-        pack[j, P_A] = A
-        pack[j, P_B] = B
-        pack[j, P_C] = C
-        pack[j, P_O] = o
-        pack[j, P_Z] = depth[i]
-        pack[j, P_R] = colors[ci, 0]
-        pack[j, P_G] = colors[ci, 1]
-        pack[j, P_BL] = colors[ci, 2]
-        if A > 0 and detc > 0:  # half extents of the ellipse: sqrt(q cov_xx), sqrt(q cov_yy)
-            pack[j, P_EX] = np.sqrt(q * C / detc)
-            pack[j, P_EY] = np.sqrt(q * A / detc)
-        else:  # degenerate: no pruning inside the tile
-            pack[j, P_EX] = np.float32(np.inf)
-            pack[j, P_EY] = np.float32(np.inf)
-        for c in range(P_EY + 1, PK):
-            pack[j, c] = ZERO
+        rank[k] = j
+        for c in range(PK):
+            pack[j, c] = rows[i, c]
+        if colors_per_visible:
+            pack[j, P_R] = colors[k, 0]
+            pack[j, P_G] = colors[k, 1]
+            pack[j, P_BL] = colors[k, 2]
         # tile box, as gsplat's isect_tiles (its pixel centres are ours + 0.5)
-        gx = (np.float32(xy[i, 0]) + HALF) / np.float32(TS)
-        gy = (np.float32(xy[i, 1]) + HALF) / np.float32(TS)
-        trx = np.float32(radii[i, 0]) / np.float32(TS)
-        try_ = np.float32(radii[i, 1]) / np.float32(TS)
-        if radii[i, 0] <= 0 or radii[i, 1] <= 0:
+        rx = radii[i, 0]
+        ry = radii[i, 1]
+        if rx <= 0 or ry <= 0:
             rects[j, 0] = 0
             rects[j, 1] = 0
             rects[j, 2] = 0
             rects[j, 3] = 0
-        else:
-            rects[j, 0] = min(max(0, math.floor(gx - trx)), ntx)
-            rects[j, 1] = min(max(0, math.ceil(gx + trx)), ntx)
-            rects[j, 2] = min(max(0, math.floor(gy - try_)), nty)
-            rects[j, 3] = min(max(0, math.ceil(gy + try_)), nty)
+            continue
+        gx = (rows[i, P_MX] + HALF) / np.float32(TS)
+        gy = (rows[i, P_MY] + HALF) / np.float32(TS)
+        trx = np.float32(rx) / np.float32(TS)
+        try_ = np.float32(ry) / np.float32(TS)
+        rects[j, 0] = min(max(0, math.floor(gx - trx)), ntx)
+        rects[j, 1] = min(max(0, math.ceil(gx + trx)), ntx)
+        rects[j, 2] = min(max(0, math.floor(gy - try_)), nty)
+        rects[j, 3] = min(max(0, math.ceil(gy + try_)), nty)
 
 
 # --------------------------------------------------------------------------- compositing
@@ -650,13 +672,14 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
 
 @njit(parallel=True, **_OPTS)
 def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth,
-               v_alpha, perm, order, colors_per_visible, g_xy, g_abs, g_geom, g_col):
+               v_alpha, vis, rank, colors_per_visible, g_xy, g_abs, g_geom, g_col):
     """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]).
 
-    Per depth rank j (Gaussian perm[j]) it writes g_geom[j] = dL/d(A, B, C, opacity, z)
-    and, at row perm[j] of the [N,...] arrays, g_xy = dL/dmeans2d and g_abs = the sums of
-    |dL/dmeans2d| over pixels (gsplat's absgrad); g_col = dL/d rgb at row perm[j] (or
-    order[j] when colors_per_visible).  Rows of culled Gaussians are left alone."""
+    For each visible Gaussian i = vis[k] (depth rank rank[k]) it writes row i of g_xy
+    [N,2] = dL/dmeans2d, g_abs [N,2] = the sums of |dL/dmeans2d| over pixels (gsplat's
+    absgrad), g_geom [N,5] = dL/d(A, B, C, opacity, z), and g_col = dL/d rgb at row i
+    of [N,3] (row k of [n,3] when colors_per_visible).  Rows of culled Gaussians are left
+    alone."""
     nw = wstart.shape[0] - 1
     n = pack.shape[0]
     buf = np.zeros((nw, n, NG), np.float32)
@@ -666,18 +689,19 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
         for j in range(wstart[w], wstart[w + 1]):
             _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth,
                       v_alpha, st, buf, w, rowlast)
-    for j in prange(n):
+    for k in prange(n):
+        j = rank[k]
         for c in range(1, nw):  # sum the workers' partial sums into buf[0]
-            for k in range(NG):
-                buf[0, j, k] += buf[c, j, k]
-        for k in range(5):
-            g_geom[j, k] = buf[0, j, 2 + k]
-        i = perm[j]
+            for m in range(NG):
+                buf[0, j, m] += buf[c, j, m]
+        i = vis[k]
+        for m in range(5):
+            g_geom[i, m] = buf[0, j, 2 + m]
         g_xy[i, 0] = buf[0, j, 0]
         g_xy[i, 1] = buf[0, j, 1]
         g_abs[i, 0] = buf[0, j, 10]
         g_abs[i, 1] = buf[0, j, 11]
-        ci = order[j] if colors_per_visible else i
+        ci = np.int64(k) if colors_per_visible else np.int64(i)
         g_col[ci, 0] = buf[0, j, 7]
         g_col[ci, 1] = buf[0, j, 8]
         g_col[ci, 2] = buf[0, j, 9]

@@ -40,57 +40,62 @@ class _Frame:
     """What one call computed (numpy) and its backward reads; holds no tensors, so the
     autograd nodes that keep it form no reference cycle."""
 
-    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "xy", "conic", "op", "depth", "radii",
-                 "vis", "order", "perm", "pack", "tile_start", "ids", "sched", "wstart", "colors_per_visible",
-                 "bg", "rgb", "depth_img", "alpha", "T", "accz", "last", "n_evals")
+    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm", "rank", "pack",
+                 "tile_start", "ids", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha",
+                 "T", "accz", "last", "n_evals")
 
     @property
     def n_isect(self) -> int:
         return int(self.tile_start[-1])
 
 
-def _project(means, quats, scales, opac, cam_args, near, far, N) -> _Frame:
-    """Step 1 for all N Gaussians.  cam_args = (R [3,3] f64, t [3] f64, fx, fy, cx, cy, W, H,
-    antialiased)."""
+def _project(means, quats, scales, opac, colors, cam_args, near, far, N) -> _Frame:
+    """Step 1 for all N Gaussians into rows [N,PK] (means2d, conic, effective opacity,
+    depth, colour from colors [N,3] unless it is empty, ellipse extents) and radii [N,2].
+    cam_args = (R [3,3] f64, t [3] f64, fx, fy, cx, cy, W, H, antialiased)."""
     W, H = cam_args[6], cam_args[7]
-    xy = np.zeros((N, 2), np.float32)
-    conic = np.zeros((N, 3), np.float32)
-    op = np.zeros(N, np.float32)
-    depth = np.zeros(N, np.float32)
-    radii = np.zeros((N, 2), np.int32)
+    rows = np.empty((N, K.PK), np.float32)
+    radii = np.empty((N, 2), np.int32)
     if N:
         R64, t64, fx, fy, cx, cy, _, _, aa = cam_args
-        K.project_nograd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, near, far, aa,
-                         xy, conic, op, depth, radii)
-    return frame_from_projection(xy, conic, op, depth, radii, W, H, cam_args)
+        K.project_nograd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, near, far, aa, colors,
+                         rows, radii)
+    return _frame(rows, radii, W, H, cam_args)
 
 
-def frame_from_projection(xy, conic, op, depth, radii, W, H, cam_args=None) -> _Frame:
-    """A frame from projected Gaussians: xy [N,2], conic [N,3], op [N], depth [N] float32,
-    radii [N,2] int32 (0 = culled); sorts the visible ones by depth."""
+def frame_from_projection(xy, conic, op, depth, radii, W, H) -> _Frame:
+    """A frame from already projected Gaussians (tests): xy [N,2], conic [N,3], op [N],
+    depth [N] float32, radii [N,2] int32 (0 = culled); colours come with _bin."""
+    rows = np.empty((xy.shape[0], K.PK), np.float32)
+    K.rows_from_projection(xy, conic, op, depth, rows)
+    return _frame(rows, radii, W, H, None)
+
+
+def _frame(rows, radii, W, H, cam_args) -> _Frame:
     fr = _Frame()
-    fr.W, fr.H, fr.N, fr.cam = W, H, xy.shape[0], cam_args
+    fr.W, fr.H, fr.N, fr.cam = W, H, rows.shape[0], cam_args
     fr.ntx = (W + TILE_SIZE - 1) // TILE_SIZE
     fr.nty = (H + TILE_SIZE - 1) // TILE_SIZE
-    fr.xy, fr.conic, fr.op, fr.depth, fr.radii = xy, conic, op, depth, radii
+    fr.rows, fr.radii = rows, radii
     fr.vis = np.flatnonzero(radii[:, 0] > 0)
     # depth >= near > 0 on visible Gaussians, so the float bits sort like the values
-    fr.order = K.radix_argsort_u32(np.ascontiguousarray(depth[fr.vis]).view(np.uint32))
+    fr.order = K.radix_argsort_u32(rows[fr.vis, K.P_Z].view(np.uint32))
     return fr
 
 
 def _bin(fr: _Frame, colors: np.ndarray, colors_per_visible: bool) -> None:
-    """Step 2: depth-ordered packed rows and per-tile lists.  colors [N,3], or [n,3] in
-    the order of fr.vis when colors_per_visible."""
+    """Step 2: depth-ordered packed rows and per-tile lists.  colors [n,3] in the order of
+    fr.vis when colors_per_visible (otherwise the rows hold the colours already)."""
     n = fr.vis.shape[0]
     ntiles = fr.ntx * fr.nty
     nw = max(1, numba.get_num_threads())
     fr.colors_per_visible = colors_per_visible
     fr.pack = np.empty((n, K.PK), np.float32)
     fr.perm = np.empty(n, np.int64)
+    fr.rank = np.empty(n, np.int64)
     rects = np.empty((n, 4), np.int32)
-    K.pack_sorted(fr.vis, fr.order, fr.xy, fr.conic, fr.op, fr.depth, fr.radii, colors, colors_per_visible,
-                  fr.ntx, fr.nty, fr.pack, rects, fr.perm)
+    K.pack_sorted(fr.vis, fr.order, fr.rows, fr.radii, colors, colors_per_visible, fr.ntx, fr.nty, fr.pack, rects,
+                  fr.perm, fr.rank)
     fr.tile_start, fr.ids = K.bin_gaussians(rects, fr.ntx, ntiles, nw * 4)
     fr.sched, fr.wstart = K.make_schedule(np.diff(fr.tile_start), nw)
 
@@ -113,17 +118,16 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
 
 class _Project(torch.autograd.Function):
     """(means [N,3], quats [N,4], scales [N,3], opacities [N], T_cam_world [4,4]) ->
-    (means2d [1,N,2], geom [n,5] = conic A B C, effective opacity, z per depth rank); the
-    values were computed by _project, the backward is the numba VJP."""
+    (means2d [1,N,2], geom [N,5] = conic A B C, effective opacity, z); views of the rows
+    _project computed; the backward is the numba VJP."""
 
     @staticmethod
     def forward(ctx, means, quats, scales, opac, Tcw, fr: _Frame):
         ctx.set_materialize_grads(False)
         ctx.save_for_backward(means, quats, scales, opac)
         ctx.fr = fr
-        means2d = torch.from_numpy(fr.xy).unsqueeze(0)
-        geom = torch.from_numpy(fr.pack)[:, K.P_A:K.P_Z + 1]
-        return means2d, geom
+        rows = torch.from_numpy(fr.rows)
+        return rows[:, K.P_MX:K.P_MY + 1].unsqueeze(0), rows[:, K.P_A:K.P_Z + 1]
 
     @staticmethod
     def backward(ctx, v_means2d, v_geom):
@@ -138,8 +142,8 @@ class _Project(torch.autograd.Function):
         g_pose = np.zeros((K.NCH_POSE, 12))
         if n and (v_means2d is not None or v_geom is not None):
             v_xy = np.zeros((N, 2), np.float32) if v_means2d is None else _f32(v_means2d.reshape(N, 2))
-            v_g = np.zeros((n, 5), np.float32) if v_geom is None else _f32(v_geom)
-            K.project_bwd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, aa, fr.perm, v_xy, v_g,
+            v_g = np.zeros((N, 5), np.float32) if v_geom is None else _f32(v_geom)
+            K.project_bwd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, aa, fr.vis, v_xy, v_g,
                           g_m, g_q, g_s, g_o, g_pose)
         s = g_pose.sum(0)
         gT = torch.zeros(4, 4, dtype=torch.float32)
@@ -150,7 +154,7 @@ class _Project(torch.autograd.Function):
 
 
 class _Composite(torch.autograd.Function):
-    """(means2d [N,2], geom [n,5], colours [N,3] or [n_vis,3], background [3] or None) ->
+    """(means2d [N,2], geom [N,5], colours [N,3] or [n_vis,3], background [3] or None) ->
     (rgb [H,W,3], depth [H,W], alpha [H,W]), with the binning of _bin fixed."""
 
     @staticmethod
@@ -171,11 +175,11 @@ class _Composite(torch.autograd.Function):
         v_alpha = np.zeros((H, W), np.float32) if v_alpha is None else _f32(v_alpha)
         g_xy = np.zeros((N, 2), np.float32)
         g_abs = np.zeros((N, 2), np.float32)
-        g_geom = np.zeros((n, 5), np.float32)
+        g_geom = np.zeros((N, 5), np.float32)
         g_col = np.zeros((ctx.ncol, 3), np.float32)
         if n:
             K.raster_bwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, fr.bg, fr.T, fr.accz,
-                         fr.last, v_rgb, v_depth, v_alpha, fr.perm, fr.order, fr.colors_per_visible,
+                         fr.last, v_rgb, v_depth, v_alpha, fr.vis, fr.rank, fr.colors_per_visible,
                          g_xy, g_abs, g_geom, g_col)
         target = ctx.target()
         if target is not None:
@@ -213,31 +217,31 @@ def rasterize_cpu(
     Kn = cam.K.detach().to(torch.float64).cpu().numpy()
     cam_args = (np.ascontiguousarray(Tn[:3, :3]), np.ascontiguousarray(Tn[:3, 3]), float(Kn[0, 0]), float(Kn[1, 1]),
                 float(Kn[0, 2]), float(Kn[1, 2]), W, H, mode == "antialiased")
-    fr = _project(_f32(means), _f32(quats), _f32(scales), _f32(opac), cam_args, float(cam.near), float(cam.far), N)
-
-    # colours of the visible Gaussians: RGB rows are read in place, SH is evaluated in torch
-    vis_t = None
+    rgb_in = _f32(colors) if deg is None else np.zeros((0, 3), np.float32)  # RGB: copied by the projection
+    fr = _project(_f32(means), _f32(quats), _f32(scales), _f32(opac), rgb_in, cam_args, float(cam.near),
+                  float(cam.far), N)
     if deg is None:
-        col_t, per_visible = colors, False
-    else:
+        col_t, col_np = colors, rgb_in
+    else:  # SH: evaluated in torch on the visible Gaussians
         vis_t = torch.from_numpy(fr.vis)
         with torch.set_grad_enabled(need_grad):
             col_t = gaussian_rgb(colors.index_select(0, vis_t), means.index_select(0, vis_t), Tcw, deg)
-        per_visible = True
-    _bin(fr, _f32(col_t), per_visible)
+        col_np = _f32(col_t)
+    _bin(fr, col_np, deg is not None)
     _composite(fr, np.zeros(3, np.float32) if bg_t is None else _f32(bg_t))
 
+    rows_t = torch.from_numpy(fr.rows)  # read-only views below (the API's per-Gaussian outputs)
     if need_grad:
         means2d_b, geom = _Project.apply(means, quats, scales, opac, Tcw, fr)
         means2d = means2d_b[0]
         rgb, depth_img, alpha = _Composite.apply(means2d, geom, col_t, bg_t, fr, means2d_b)
     else:
-        means2d = torch.from_numpy(fr.xy)
+        means2d = rows_t[:, K.P_MX:K.P_MY + 1]
         means2d_b = means2d[None]
         rgb, depth_img, alpha = (torch.from_numpy(a) for a in (fr.rgb, fr.depth_img, fr.alpha))
 
     radii_t = torch.from_numpy(fr.radii)
-    depths_t = torch.from_numpy(fr.depth)
+    depths_t = rows_t[:, K.P_Z]
     return Render(
         rgb=rgb,
         depth=depth_img,
@@ -254,8 +258,8 @@ def rasterize_cpu(
             gaussian_ids=None,
             camera_ids=None,
             depths=depths_t[None],
-            conics=torch.from_numpy(fr.conic)[None],
-            opacities=torch.from_numpy(fr.op)[None],
+            conics=rows_t[None, :, K.P_A:K.P_C + 1],
+            opacities=rows_t[None, :, K.P_O],
             tile_size=TILE_SIZE,
             tile_width=fr.ntx,
             tile_height=fr.nty,

@@ -165,11 +165,11 @@ def test_compositing_kernel_exact_inputs():
     radii = p["radii"][0][vis].contiguous()
     fr = C.frame_from_projection(xy.numpy(), conic.numpy(), op.numpy(), z.numpy(), radii.numpy(),
                                  cam.width, cam.height)
-    C._bin(fr, rgb.numpy(), False)
+    C._bin(fr, rgb.numpy(), True)  # colours in the order of the visible ones
     C._composite(fr, torch.zeros(3).numpy())
     perm = torch.from_numpy(fr.perm)
     assert torch.equal(torch.sort(perm).values, torch.arange(xy.shape[0]))  # every visible one, once
-    geom = torch.cat([conic, op[:, None], z[:, None]], -1)[perm]  # depth-rank order
+    geom = torch.cat([conic, op[:, None], z[:, None]], -1)
     xy_l, geom_l, rgb_l = (t.clone().requires_grad_() for t in (xy, geom, rgb))
     out = C._Composite.apply(xy_l, geom_l, rgb_l, None, fr, xy_l)
     ref_l = [t.clone().requires_grad_() for t in (xy, conic, op, rgb, z)]
@@ -182,8 +182,7 @@ def test_compositing_kernel_exact_inputs():
     w = loss_weights(cam.height, cam.width)
     scalar_loss(type(rr)(out[0], out[1], out[2], None, None, None), w).backward()
     scalar_loss(type(rr)(img_r[..., :3], depth_r, alpha_r, None, None, None), w).backward()
-    g_geom = torch.empty_like(geom_l.grad)
-    g_geom[perm] = geom_l.grad  # back to the order of the visible Gaussians
+    g_geom = geom_l.grad
     assert_grad_close(xy_l.grad, ref_l[0].grad, "means2d", rel=1e-4)
     assert_grad_close(g_geom[:, :3], ref_l[1].grad, "conics", rel=1e-4)
     assert_grad_close(g_geom[:, 3], ref_l[2].grad, "opacities", rel=1e-4)
