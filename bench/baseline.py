@@ -8,10 +8,13 @@ Query sets:
   town, boulevard, highway
                  `gsmap synth` drives (scale 0.5, --frames), all frames mapped, their queries/ localized
 
-Methods: `sfm` (gsmap.sfm.SfmSession on the triangulated model); `gsmap` and `single-shot`
-(LocateSession on a LiDAR-free map built with init="triangulated" from the same points, anchors
-baked) when `--gsmap` is given and gsmap.train.build_map can build it; otherwise those rows say
-why they are missing. Prints one JSON object, saves bench/results/baseline.json.
+Methods: `sfm` (gsmap.sfm.SfmSession on the triangulated model, no rendering); with `--gsmap`,
+`gsmap` and `single-shot` (LocateSession, max_iters 0 for single-shot) on the drive's LiDAR map
+(the bench/locate.py --quick map when its work folder holds one, else built here with the same
+settings) and, for the `--lidar-free` sets and drives without LiDAR, "(LiDAR-free)" rows on a map
+built with the LiDAR ignored, initialised from the same triangulated points. Each map's held-out
+PSNR and anchor depth error against ground truth are reported under `maps`. Prints one JSON
+object, saves bench/results/baseline.json.
 
     python bench/baseline.py [--work DIR] [--sets odometry_s1,kitti_traffic,town,...] [--gsmap]
 """
@@ -93,37 +96,77 @@ def point_depth_check(points_dir: Path, gt_depth_dir: Path | None) -> dict | Non
             "p90_rel_depth_err": float(np.percentile(rel, 90)), "frac_within_10pct": float(np.mean(rel < 0.1))}
 
 
-def gsmap_rows(drive, points_dir: Path, work: Path, queries, K, enabled: bool) -> dict:
-    """gsmap and single-shot against a LiDAR-free map built from the triangulated points."""
-    if not enabled:
-        return {m: {"status": "not run", "why": "pass --gsmap (a CPU build takes long on 2 shared cores)"}
-                for m in ("gsmap", "single-shot")}
-    try:
-        from gsmap.anchors.bake import bake_anchors
-        from gsmap.config import resolve
-        from gsmap.reloc.config import LocateConfig
-        from gsmap.reloc.locate import LocateSession
-        from gsmap.train import PRESETS, build_map
+def lidar_free(drive):
+    """The same drive with its LiDAR ignored (what a camera-only user has)."""
+    from dataclasses import replace
 
-        cfg = resolve(PRESETS, "fast", init="triangulated", init_points=str(points_dir / "points.ply"))
-        map_dir = work / "map"
-        t0 = time.perf_counter()
-        if not (map_dir / "map.json").is_file():
-            build_map(drive, map_dir, cfg, preset="fast")
-        bake_anchors(map_dir)
-        build_s = time.perf_counter() - t0
-        out = {}
-        for method, lc in (("gsmap", LocateConfig()), ("single-shot", LocateConfig(max_iters=0))):
-            out[method] = localize_all(LocateSession(map_dir, lc), queries, K)
-            out[method]["build_and_bake_s"] = build_s
-        return out
-    except Exception as e:  # recorded, not hidden: the table says why the row is missing
-        why = f"not available: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"
-        traceback.print_exc(file=sys.stderr)
-        return {m: {"status": "not available", "why": why} for m in ("gsmap", "single-shot")}
+    return replace(drive, frames=[replace(f, lidar_path=None, T_world_lidar=None) for f in drive.frames])
 
 
-def run_set(name: str, drive, map_idx: list[int], queries, K, work: Path, args, gt_depth_dir=None) -> dict:
+def build_and_bake(drive, map_dir: Path, args, **over) -> dict:
+    """A fast-preset map (the bench/locate.py --quick settings) with anchors; reused when present."""
+    from gsmap.anchors import PRESETS as ANCHOR_PRESETS, bake_anchors
+    from gsmap.config import resolve
+    from gsmap.train import PRESETS, build_map
+
+    t0 = time.perf_counter()
+    if not (map_dir / "map.json").is_file():
+        build_map(drive, map_dir, resolve(PRESETS, "fast", iters=args.iters, **over), overwrite=True, preset="fast")
+    build_s = time.perf_counter() - t0
+    bake_anchors(map_dir, resolve(ANCHOR_PRESETS, "default"))
+    m = json.loads((map_dir / "metrics.json").read_text())
+    info = {"map": str(map_dir), "init": json.loads((map_dir / "map.json").read_text()).get("init"),
+            "build_s": round(build_s, 1), "steps": m.get("steps"), "gaussians": m.get("gaussians"),
+            "heldout_psnr": m.get("psnr"), "heldout_ssim": m.get("ssim"), "eval_set": m.get("eval_set"),
+            "render_depth_vs_gt_median_rel": m.get("depth_gt_median_rel")}
+    return info
+
+
+def anchor_depth_vs_gt(map_dir: Path, drive_dir: Path | None) -> float | None:
+    if drive_dir is None or not (drive_dir / "gt" / "depth").is_dir():
+        return None
+    from anchors import depth_error  # bench/anchors.py
+
+    from gsmap.anchors import AnchorLibrary
+
+    return depth_error(AnchorLibrary(map_dir), drive_dir).get("depth_median_rel_err")
+
+
+def gsmap_rows(name: str, mapping, points_dir: Path, work: Path, queries, K, args, lidar_map: Path | None,
+               build_over: dict, gt_drive_dir: Path | None) -> tuple[dict, dict]:
+    """gsmap and single-shot rows on the LiDAR map (drives that have LiDAR) and on a
+    LiDAR-free map initialised from the same triangulated points (`--lidar-free` sets)."""
+    from gsmap.reloc.config import LocateConfig
+    from gsmap.reloc.locate import LocateSession
+
+    rows, maps = {}, {}
+    if not args.gsmap:
+        why = "pass --gsmap (builds maps: minutes each on 2 cores)"
+        return {m: {"status": "not run", "why": why} for m in ("gsmap", "single-shot")}, maps
+    todo = []
+    if mapping.has_lidar:
+        todo.append(("", lidar_map or work / "map_lidar", mapping, {}))
+    if name in args.lidar_free or not mapping.has_lidar:
+        todo.append((" (LiDAR-free)", work / "map_lidar_free", lidar_free(mapping),
+                     {"init": "triangulated", "init_points": str(points_dir / "points.ply")}))
+    for suffix, map_dir, drive, init_over in todo:
+        try:
+            info = build_and_bake(drive, map_dir, args, **build_over, **init_over)
+            info["anchor_depth_vs_gt_median_rel"] = anchor_depth_vs_gt(map_dir, gt_drive_dir)
+            maps["lidar" if not suffix else "lidar_free"] = info
+            for method, lc in (("gsmap", LocateConfig(features=args.features)),
+                               ("single-shot", LocateConfig(features=args.features, max_iters=0))):
+                rows[method + suffix] = localize_all(LocateSession(map_dir, lc), queries, K)
+        except Exception as e:  # recorded, not hidden: the table says why the row is missing
+            why = f"not available: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"
+            traceback.print_exc(file=sys.stderr)
+            for method in ("gsmap", "single-shot"):
+                rows[method + suffix] = {"status": "not available", "why": why}
+    return rows, maps
+
+
+def run_set(name: str, drive, map_idx: list[int], queries, K, work: Path, args, gt_drive_dir: Path | None = None,
+            lidar_map: Path | None = None, build_over: dict | None = None) -> dict:
     from gsmap.reloc.config import LocateConfig
     from gsmap.sfm import SfmSession, TriangulateConfig, triangulate_drive
 
@@ -139,14 +182,17 @@ def run_set(name: str, drive, map_idx: list[int], queries, K, work: Path, args, 
            "triangulation": {k: stats[k] for k in ("pairs", "points", "observations", "mean_track_length",
                                                    "mean_reproj_px", "median_depth_m")},
            "methods": {}}
-    dc = point_depth_check(points, gt_depth_dir)
+    dc = point_depth_check(points, gt_drive_dir / "gt" / "depth" if gt_drive_dir else None)
     if dc:
         out["triangulation"]["vs_gt_depth"] = dc
     lc = LocateConfig(features=args.features)
     out["methods"]["sfm"] = localize_all(SfmSession(points, lc), queries, K)
-    out["methods"].update(gsmap_rows(mapping, points, work, queries, K, args.gsmap))
-    print(f"[{name}] sfm: {json.dumps({k: out['methods']['sfm'].get(k) for k in ('median_t_cm', 'median_r_deg', 'recall_10cm_1deg', 'failed_frac')})}",
-          file=sys.stderr)
+    rows, maps = gsmap_rows(name, mapping, points, work, queries, K, args, lidar_map, build_over or {}, gt_drive_dir)
+    out["methods"].update(rows)
+    out["maps"] = maps
+    for method, r in out["methods"].items():
+        print(f"[{name}] {method}: {json.dumps({k: r.get(k) for k in ('median_t_cm', 'median_r_deg', 'recall_10cm_1deg', 'failed_frac')})}",
+              file=sys.stderr)
     return out
 
 
@@ -167,16 +213,23 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/gsmap_bench_baseline"))
     ap.add_argument("--sets", default="odometry_s1,kitti_traffic,town,boulevard,highway")
     ap.add_argument("--features", default="sift+nn")
-    ap.add_argument("--synth-frames", type=int, default=40)
+    ap.add_argument("--synth-frames", type=int, default=24)
     ap.add_argument("--synth-scale", type=float, default=0.5)
-    ap.add_argument("--gsmap", action="store_true", help="also build LiDAR-free gsmap maps (slow on CPU)")
+    ap.add_argument("--iters", type=int, default=600, help="build steps (bench/locate.py --quick uses 600)")
+    ap.add_argument("--gsmap", action="store_true", help="also the gsmap and single-shot rows (builds maps)")
+    ap.add_argument("--lidar-free", default="odometry_s1,town",
+                    help="sets that also get a LiDAR-free map from the triangulated points")
+    ap.add_argument("--locate-work", type=Path, default=Path("/tmp/gsmap_bench_locate"),
+                    help="bench/locate.py --quick work folder: its synthetic drives and LiDAR maps are reused")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "baseline.json")
     args = ap.parse_args()
+    args.lidar_free = {s.strip() for s in args.lidar_free.split(",") if s.strip()}
     os.environ.setdefault("GSMAP_NO_PROGRESS", "1")
     from gsmap.kitti import read_drive
 
     sets = [s.strip() for s in args.sets.split(",") if s.strip()]
-    result: dict = {"features": args.features, "sets": {}}
+    result: dict = {"features": args.features, "build": {"preset": "fast", "iters": args.iters},
+                    "sets": {}}
     t_all = time.perf_counter()
     for name in sets:
         work = args.work / name
@@ -187,7 +240,8 @@ def main() -> None:
                     continue
                 d = read_drive(ODOMETRY)
                 idx = list(range(len(d.frames)))
-                result["sets"][name] = run_set(name, d, idx[::2], held_out_queries(d, idx[1::2]), d.K, work, args)
+                result["sets"][name] = run_set(name, d, idx[::2], held_out_queries(d, idx[1::2]), d.K, work, args,
+                                               build_over={"holdout": 0})
                 result["sets"][name]["ground_truth"] = "KITTI odometry GPS/INS poses (poses/s1.txt)"
             elif name == "kitti_traffic":
                 if not TRAFFIC.is_dir():
@@ -195,21 +249,32 @@ def main() -> None:
                     continue
                 d = read_drive(TRAFFIC)
                 idx = list(range(len(d.frames)))
-                result["sets"][name] = run_set(name, d, idx[::2], held_out_queries(d, idx[1::2]), d.K, work, args)
+                # bench/locate.py builds this map from the whole drive with stride 2: the same even frames.
+                reuse = args.locate_work / "map_kitti_traffic"
+                result["sets"][name] = run_set(name, d, idx[::2], held_out_queries(d, idx[1::2]), d.K, work, args,
+                                               lidar_map=reuse if (reuse / "map.json").is_file() else None,
+                                               build_over={"holdout": 0, "scale": 0.5})
                 result["sets"][name]["ground_truth"] = "LiDAR-odometry poses (poses_lidar_odometry.txt)"
             elif name in SYNTH:
                 from gsmap.config import resolve
                 from gsmap.synth import PRESETS, synthesize
 
-                day = args.work / f"synth_{name}"
-                drive_dir = next(day.glob("*_drive_*_sync"), None) if day.is_dir() else None
-                if drive_dir is None:
-                    cfg = resolve(PRESETS, name, frames=args.synth_frames, scale=args.synth_scale)
-                    drive_dir = synthesize(day, cfg, progress=False)
+                shared = args.locate_work / f"drive_{name}" / "2011_09_26_drive_0001_sync"
+                lidar_map = args.locate_work / f"map_{name}"
+                if shared.is_dir() and (lidar_map / "map.json").is_file():
+                    drive_dir = shared        # the same drive, map and queries as bench/locate.py
+                else:
+                    day = args.work / f"synth_{name}"
+                    drive_dir = next(day.glob("*_drive_*_sync"), None) if day.is_dir() else None
+                    if drive_dir is None:
+                        cfg = resolve(PRESETS, name, frames=args.synth_frames, scale=args.synth_scale, seed=0)
+                        drive_dir = synthesize(day, cfg, progress=False)
+                    lidar_map = None
                 d = read_drive(drive_dir)
                 q = folder_queries(drive_dir / "queries")
                 result["sets"][name] = run_set(name, d, list(range(len(d.frames))), q, None, work, args,
-                                               gt_depth_dir=drive_dir / "gt" / "depth")
+                                               gt_drive_dir=drive_dir, lidar_map=lidar_map,
+                                               build_over={"scale": 1.0})
                 result["sets"][name]["ground_truth"] = "synthetic (exact)"
             else:
                 result["sets"][name] = {"status": "skipped", "why": "unknown set"}
