@@ -50,7 +50,8 @@ def image_size(path: str | Path) -> tuple[int, int]:
     try:
         with Image.open(path) as im:
             w, h = im.size
-            orientation = im.getexif().get(0x0112, 1) if im.format in ("JPEG", "PNG", "WEBP", "TIFF") else 1
+            # read_rgb applies the EXIF orientation of JPEGs (as cv2.imread and hloc do), not of PNGs.
+            orientation = im.getexif().get(0x0112, 1) if im.format == "JPEG" else 1
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
         raise InputError("not a readable image (corrupt or unsupported format)", path) from None
     return (h, w) if orientation in _TRANSPOSED else (w, h)
