@@ -6,9 +6,12 @@ rigid-node gain on dynamic pixels and peak memory.
 Full run: synthetic town (60 frames, scale 0.5) with presets fast and default,
 a background-only fast build of the same drive (rigid-node gain), the fast
 preset on the boulevard and highway presets, and the real traffic drive in
-../shared/data/kitti_raw. --quick: 20 frames, fewer iterations, town only
-(+ the real drive at 10 frames), a few minutes. Each build runs in a child
-process so its peak memory (ru_maxrss) is its own. Prints one JSON object.
+../shared/data/kitti_raw, and 300 steps on a full-resolution (1242x375) town
+drive for peak memory. --quick: 20 frames, fewer iterations, town only (+ the
+real drive at 20 frames), a few minutes. --parts runs a subset and keeps the
+other results from --out (timings want a quiet machine, PSNR and memory do
+not). Each build runs in a child process so its peak memory (ru_maxrss) and
+CPU time are its own. Prints one JSON object.
 """
 from __future__ import annotations
 
@@ -37,7 +40,9 @@ t = time.time()
 build_map(Path(drive), Path(out), cfg, overwrite=True, preset=preset)
 m = json.loads((Path(out) / "metrics.json").read_text())
 m["wall_seconds"] = time.time() - t
-m["peak_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+ru = resource.getrusage(resource.RUSAGE_SELF)
+m["peak_gib"] = ru.ru_maxrss / 2**20
+m["cpu_seconds"] = ru.ru_utime + ru.ru_stime
 print("RESULT " + json.dumps({k: v for k, v in m.items() if k not in ("per_frame", "history")}))
 """
 
@@ -53,9 +58,13 @@ def run_build(drive: Path, out: Path, preset: str, **over) -> dict:
 
 
 def synth(out: Path, preset: str, frames: int, scale: float) -> Path:
+    """A synthetic drive, reused when the folder already holds one."""
     from gsmap.config import resolve
     from gsmap.synth import PRESETS, synthesize
 
+    existing = next((out / preset).glob("*_drive_*_sync"), None) if (out / preset).is_dir() else None
+    if existing is not None:
+        return existing
     return Path(synthesize(out / preset, resolve(PRESETS, preset, frames=frames, scale=scale), overwrite=True))
 
 
@@ -68,48 +77,88 @@ def machine() -> dict:
             "load_avg_at_start": os.getloadavg()[0]}
 
 
+PARTS = ("fast", "background", "default", "presets", "fullres", "real")
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "build.json")
     ap.add_argument("--work", type=Path, default=None, help="Scratch folder (default: a temp dir)")
     ap.add_argument("--skip-default", action="store_true", help="Leave out the 30-minute default-preset run")
+    ap.add_argument("--parts", default=",".join(PARTS),
+                    help="which builds to run (" + ", ".join(PARTS) + "); the others' results are kept from --out, "
+                         "so timing runs can wait for a quiet machine while quality runs go ahead")
     a = ap.parse_args(argv)
+    parts = {p.strip() for p in a.parts.split(",") if p.strip()}
+    if unknown := parts - set(PARTS):
+        ap.error(f"unknown --parts {sorted(unknown)}; choose from {', '.join(PARTS)}")
+    if a.quick or a.skip_default:
+        parts.discard("default")
     work = a.work or Path(tempfile.mkdtemp(prefix="gsmap_bench_build_"))
-    res: dict = {"machine": machine(), "quick": a.quick, "drives": {}}
+    old = json.loads(a.out.read_text()) if a.out.is_file() and parts != set(PARTS) else {}
+    res: dict = {**old, "quick": a.quick, "drives": dict(old.get("drives", {}))}
+    res["machine"] = machine()
+    res.setdefault("part_machines", {})
     frames = 20 if a.quick else 60
     t0 = time.time()
     town = synth(work / "drives", "town", frames, 0.5)
     fast_over = {"iters": 400} if a.quick else {}
-    r = run_build(town, work / "town_fast", "fast", **fast_over)
-    res["town_fast"] = r
-    res["fast_minutes"] = r.get("wall_seconds", float("nan")) / 60
-    res["fast_psnr"] = r.get("psnr")
-    res["depth_median_rel_err"] = r.get("depth_gt_median_rel")
-    res["peak_gib"] = r.get("peak_gib")
-    res["drives"]["town/fast"] = r.get("psnr")
-    bg = run_build(town, work / "town_fast_bg", "fast", rigid_nodes=False, deformable_nodes=False, **fast_over)
-    res["town_fast_background_only"] = bg
-    if r.get("psnr_dynamic") is not None and bg.get("psnr_dynamic") is not None:
-        res["dynamic_psnr_gain_db"] = r["psnr_dynamic"] - bg["psnr_dynamic"]
-    if not (a.quick or a.skip_default):
+
+    def ran(part: str) -> None:
+        res["part_machines"][part] = {"load_avg_at_start": res["machine"]["load_avg_at_start"],
+                                      "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+
+    if "fast" in parts:
+        r = run_build(town, work / "town_fast", "fast", **fast_over)
+        res["town_fast"] = r
+        res["fast_minutes"] = r.get("wall_seconds", float("nan")) / 60
+        res["fast_cpu_minutes"] = r.get("cpu_seconds", float("nan")) / 60
+        res["fast_psnr"] = r.get("psnr")
+        res["fast_ssim"] = r.get("ssim")
+        res["depth_median_rel_err"] = r.get("depth_gt_median_rel")
+        res["peak_gib"] = r.get("peak_gib")
+        res["drives"]["town/fast"] = r.get("psnr")
+        ran("fast")
+    if "background" in parts:
+        bg = run_build(town, work / "town_fast_bg", "fast", rigid_nodes=False, deformable_nodes=False, **fast_over)
+        res["town_fast_background_only"] = bg
+        fast = res.get("town_fast", {})
+        if fast.get("psnr_dynamic") is not None and bg.get("psnr_dynamic") is not None:
+            res["dynamic_psnr_gain_db"] = fast["psnr_dynamic"] - bg["psnr_dynamic"]
+            res["dynamic_psnr_gain_note"] = "town fast build with rigid+deformable nodes vs a background-only build"
+        ran("background")
+    if "default" in parts:
         d = run_build(town, work / "town_default", "default")
         res["town_default"] = d
         res["default_minutes"] = d.get("wall_seconds", float("nan")) / 60
+        res["default_cpu_minutes"] = d.get("cpu_seconds", float("nan")) / 60
         res["default_psnr"] = d.get("psnr")
         res["default_ssim"] = d.get("ssim")
-        res["depth_median_rel_err"] = d.get("depth_gt_median_rel", res["depth_median_rel_err"])
+        res["default_depth_median_rel_err"] = d.get("depth_gt_median_rel")
         res["drives"]["town/default"] = d.get("psnr")
+        res.pop("default_note", None)
+        ran("default")
+    if "presets" in parts and not a.quick:
         for preset in ("boulevard", "highway"):
             dr = synth(work / "drives", preset, frames, 0.5)
-            res["drives"][f"{preset}/fast"] = run_build(dr, work / f"{preset}_fast", "fast").get("psnr")
-        full = run_build(town, work / "town_full_res", "fast", scale=1.0, iters=300)
+            r = run_build(dr, work / f"{preset}_fast", "fast")
+            res[f"{preset}_fast"] = r
+            res["drives"][f"{preset}/fast"] = r.get("psnr")
+        ran("presets")
+    if "fullres" in parts and not a.quick:
+        full_drive = synth(work / "drives_full", "town", frames, 1.0)
+        full = run_build(full_drive, work / "town_full_res", "fast", scale=1.0, iters=300)
+        res["town_full_res"] = full
         res["peak_gib_full_resolution"] = full.get("peak_gib")
-    if REAL.is_dir():
+        res.pop("peak_gib_note", None)
+        ran("fullres")
+    if "real" in parts and REAL.is_dir():
         over = {"frames": "0:20", "iters": 300} if a.quick else {}
         rr = run_build(REAL, work / "real_traffic", "fast", **over)
         res["real_traffic"] = rr
         res["drives"]["kitti_raw/traffic/fast"] = rr.get("psnr")
+        ran("real")
     res["total_minutes"] = (time.time() - t0) / 60
     a.out.parent.mkdir(parents=True, exist_ok=True)
     from gsmap.io.atomic import atomic_write_json
