@@ -135,6 +135,7 @@ class AnchorLibrary:
         self._verified: set[str] = set()
         self._vlock = threading.Lock()
         self._indexes: dict[str, dict[str, Any]] = {}
+        self._axes: np.ndarray | None = None
         from gsmap.anchors.index import PositionIndex
 
         self.positions = PositionIndex(np.array([a.centre for a in self.anchors]).reshape(-1, 3))
@@ -321,20 +322,57 @@ class AnchorLibrary:
                              self.mpath, hint=f"retrieve with the {meta['extractor']!r} extractor")
         return vlad(d, e["codebook"])
 
+    @property
+    def optical_axes(self) -> np.ndarray:
+        """[N,3] unit viewing directions of the anchors in the world frame."""
+        if self._axes is None:
+            self._axes = np.array([a.T_world_cam[:3, 2] for a in self.anchors]).reshape(-1, 3)
+        return self._axes
+
     def retrieve(self, global_desc: np.ndarray, k: int, prior_xyz=None, radius: float | None = None,
-                 extractor: str | None = None, *, descriptor: str | None = None) -> list[tuple[int, float]]:
+                 extractor: str | None = None, *, descriptor: str | None = None, query_features=None,
+                 K: np.ndarray | None = None, rerank=None) -> list[tuple[int, float]]:
         """Top-k anchors [(index into .anchors, cosine score)], best first; with
         `prior_xyz` and `radius`, only anchors whose centre lies within radius metres
-        (exact search over those)."""
-        from gsmap.anchors import index as ix
+        (exact search over those).
 
+        With the query's local features (`query_features`, gsmap.features.Features of
+        the same extractor), a VLAD shortlist of `rerank.shortlist` is re-ranked by
+        geometric verification (gsmap.anchors.rerank): then the order is by viewpoint
+        distance to a coarse pooled-PnP pose, or by match count, not by the cosine
+        score returned. K: the query's intrinsics (default: the anchors' camera scaled
+        to the query image size). rerank: a RerankConfig (default RerankConfig()).
+        """
         e = self._index(self._key(descriptor, extractor))
         q = np.asarray(global_desc, np.float32).reshape(-1)
         if q.shape[0] != e["meta"]["dim"]:
             raise ValueError(f"query descriptor has {q.shape[0]} dims, the index {e['meta']['dim']}")
+        if prior_xyz is not None and (radius is None or not radius > 0):
+            raise InputError(f"a prior position needs a radius > 0 metres, got {radius}")
+        if query_features is None:
+            return self._global_top(e, q, k, prior_xyz, radius)
+        from gsmap.anchors.rerank import RerankConfig, rerank as rerank_shortlist
+
+        cfg = rerank or RerankConfig()
+        shortlist = self._global_top(e, q, max(k, cfg.shortlist), prior_xyz, radius)
+        allowed = None
         if prior_xyz is not None:
-            if radius is None or not radius > 0:
-                raise InputError(f"a prior position needs a radius > 0 metres, got {radius}")
+            p = np.asarray(prior_xyz, np.float64).reshape(3)
+            allowed = lambda ids: np.linalg.norm(self.positions.centres[ids] - p, axis=1) <= radius  # noqa: E731
+        if K is None:
+            from gsmap.geometry import scale_intrinsics
+
+            a = self.anchors[0]
+            w, h = query_features.image_size
+            K = scale_intrinsics(a.K, w / a.width, h / a.height)
+        r = rerank_shortlist(self, query_features, shortlist, k, extractor=e["meta"]["extractor"],
+                             K_q=np.asarray(K, np.float64), allowed=allowed, cfg=cfg)
+        return [(i, float(e["vectors"][i] @ q)) for i in r.ids]
+
+    def _global_top(self, e: dict, q: np.ndarray, k: int, prior_xyz, radius) -> list[tuple[int, float]]:
+        from gsmap.anchors import index as ix
+
+        if prior_xyz is not None:
             ids, s = ix.search_subset(e["vectors"], self.positions.within(prior_xyz, radius), q, k)
         else:
             ids, s = ix.search(e["faiss"], q, k)
