@@ -129,7 +129,7 @@ def anchor_depth_vs_gt(map_dir: Path, drive_dir: Path | None) -> float | None:
 
     from gsmap.anchors import AnchorLibrary
 
-    return depth_error(AnchorLibrary(map_dir), drive_dir).get("depth_median_rel_err")
+    return depth_error(AnchorLibrary.load(map_dir), drive_dir).get("depth_median_rel_err")
 
 
 def gsmap_rows(name: str, mapping, points_dir: Path, work: Path, queries, K, args, lidar_map: Path | None,
