@@ -550,34 +550,41 @@ def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out
     index (into ids) of the last Gaussian composited at the pixel, -1 if none."""
     nw = wstart.shape[0] - 1
     for w in prange(nw):
-        st = np.empty(NPF * TS * TS + TS, np.float32)
-        alive = np.empty(TS, np.int64)
+        st = np.empty(NPF * TS * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
             tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T,
-                                      out_accz, out_last, st, alive)
+                                      out_accz, out_last, st)
 
 
-# Scratch of one tile: flat float32 planes of 256 lanes (row-major 16x16) and the 16
-# pixel x coordinates.  A single flat array indexed with unsigned offsets lets LLVM see
-# that the planes are disjoint (no runtime alias checks, no negative-index wraparound)
-# and vectorise the 16-lane row loops; no array views are made in the hot loops (views
-# cost atomic reference counting).
-NPF = 6  # forward planes: T, last, acc r g b z
-F_T, F_L, F_R, F_G, F_B, F_Z = [np.uint64(256 * i) for i in range(6)]
-F_PX = np.uint64(256 * NPF)
+# Scratch of one tile: flat float32 planes of 256 lanes.  Inside a plane the pixels are
+# "half-major": the left 8 columns of all 16 rows first, then the right 8 (pixel (r, l)
+# at 128 (l >> 3) + 8 r + (l & 7)), so the part of a Gaussian's box inside one half is
+# one contiguous run, composited by one branch-free SIMD loop with a single reduction at
+# its end (no per-row loop overhead).  A single flat array indexed with unsigned offsets
+# lets LLVM see that the planes are disjoint (no runtime alias checks, no negative-index
+# wraparound); no array views are made in the hot loops (views cost atomic reference
+# counting).
+NPF = 8  # forward planes: T, last, acc r g b z, pixel x, pixel y
+F_T, F_L, F_R, F_G, F_B, F_Z, F_PX, F_PY = [np.uint64(256 * i) for i in range(8)]
 U16 = np.uint64(16)
 U0 = np.uint64(0)
 
 
+@njit(inline="always")
+def _pix(r, l):
+    """Offset of tile pixel (row r, column l) inside a plane."""
+    return np.uint64(128 * (l >> 3) + 8 * r + (l & 7))
+
+
 @njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
 def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last,
-              st, alive):
+              st):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
     Gaussian relative to the tile start (exact in float32).  Each Gaussian is applied to
-    full 16-pixel rows (one branch-free SIMD pass per row) of the rows its ellipse covers;
-    the per-pixel tests are the exact ones."""
+    the pixels of its box's rows in the 8-column halves the box touches; the per-pixel
+    tests are the exact ones."""
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
@@ -585,23 +592,20 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
     x1 = min(x0 + TS, W)
     y1 = min(y0 + TS, H)
     k0 = tile_start[t]
-    for l in range(TS):
-        st[F_PX + np.uint64(l)] = np.float32(x0 + l)
+    nalive = 0  # pixels still compositing
     for r in range(TS):
         for l in range(TS):
-            p = np.uint64(r * TS + l)
+            p = _pix(r, l)
             inside = (y0 + r < y1) and (x0 + l < x1)
+            nalive += 1 if inside else 0
             st[F_T + p] = ONE if inside else -ONE
             st[F_L + p] = -ONE
             st[F_R + p] = ZERO
             st[F_G + p] = ZERO
             st[F_B + p] = ZERO
             st[F_Z + p] = ZERO
-    # pixels still compositing, per row and in the tile
-    nalive = 0
-    for r in range(TS):
-        alive[r] = max(0, min(x1 - x0, TS)) if y0 + r < y1 else 0
-        nalive += alive[r]
+            st[F_PX + p] = np.float32(x0 + l)
+            st[F_PY + p] = np.float32(y0 + r)
     nev = 0
     for k in range(k0, tile_start[t + 1]):
         if nalive <= 0:
@@ -619,19 +623,19 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
         cb = pack[g, P_BL]
         kf = np.float32(k - k0)
         r0, r1, h0, h1 = _box(mx, my, pack[g, P_EX], pack[g, P_EY], x0, x1, y0, y1)
-        for py in range(r0, r1 + 1):
-            r = py - y0
-            if alive[r] == 0:
-                continue
-            dy = my - np.float32(py)
-            nev += h1 - h0
-            cdd = C * dy * dy
-            rb = np.uint64(r * TS)
+        if r1 < r0:
+            continue
+        r0 -= y0
+        r1 -= y0
+        for hh in range(h0 >> 3, h1 >> 3):
+            pa = np.uint64(128 * hh + 8 * r0)
+            pb = np.uint64(128 * hh + 8 * r1 + 8)
+            nev += np.int64(pb - pa)
             nst = ZERO
-            for lu in range(np.uint64(h0), np.uint64(h1)):
-                p = rb + lu
-                dx = mx - st[F_PX + lu]
-                power = HALF * (A * dx * dx + cdd) + B * dx * dy
+            for p in range(pa, pb):
+                dx = mx - st[F_PX + p]
+                dy = my - st[F_PY + p]
+                power = HALF * (A * dx * dx + C * dy * dy) + B * dx * dy
                 a = min(ALPHA_MAX, o * exp_neg(power))
                 Tp = st[F_T + p]
                 nT = Tp * (ONE - a)
@@ -648,13 +652,10 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
                 Lp = st[F_L + p]
                 st[F_L + p] = Lp + cf * (kf - Lp)
                 nst += sf
-            if nst > ZERO:
-                ns = np.int64(nst)
-                alive[r] -= ns
-                nalive -= ns
+            nalive -= np.int64(nst)
     for py in range(y0, y1):
         for px in range(x0, x1):
-            p = np.uint64((py - y0) * TS + (px - x0))
+            p = _pix(py - y0, px - x0)
             Tf = abs(st[F_T + p])
             a = ONE - Tf
             accz = st[F_Z + p]
@@ -684,8 +685,8 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
     n = pack.shape[0]
     buf = np.zeros((nw, n, NG), np.float32)
     for w in prange(nw):
-        st = np.empty(NPB * TS * TS + TS, np.float32)
-        rowlast = np.empty(TS, np.float32)
+        st = np.empty(NPB * TS * TS, np.float32)
+        rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
             _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth,
                       v_alpha, st, buf, w, rowlast)
@@ -707,17 +708,17 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
         g_col[ci, 2] = buf[0, j, 9]
 
 
-NPB = 12  # backward planes: T (running), T final, last, S r g b z, dL/dfeat r g b z, dL/dalpha
-(B_T, B_TF, B_L, B_S0, B_S1, B_S2, B_S3, B_F0, B_F1, B_F2, B_F3, B_VA) = [np.uint64(256 * i) for i in range(12)]
-B_PX = np.uint64(256 * NPB)
+NPB = 13  # backward planes: T (running), last, S r g b z, dL/dfeat r g b z, T_final dL/dalpha, pixel x, y
+(B_T, B_L, B_S0, B_S1, B_S2, B_S3, B_F0, B_F1, B_F2, B_F3, B_VA, B_PX, B_PY) = [np.uint64(256 * i) for i in range(13)]
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
 def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth, v_alpha, st, buf,
               w, rowlast):
-    """One tile, back to front (see the scratch layout above): the transmittance in
-    front of each Gaussian is recovered by division, S accumulates the colour behind it.
-    The per-Gaussian sums over pixels are reassociated (vector reductions)."""
+    """One tile, back to front (half-major scratch planes, see above): the transmittance
+    in front of each Gaussian is recovered by division, S accumulates the colour behind
+    it.  The per-Gaussian sums over pixels are reassociated (vector reductions, one per
+    8-column half)."""
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
@@ -726,19 +727,18 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
     y1 = min(y0 + TS, H)
     k0 = tile_start[t]
     kmax = -1
-    for l in range(TS):
-        st[B_PX + np.uint64(l)] = np.float32(x0 + l)
     for r in range(TS):
         for l in range(TS):
-            p = np.uint64(r * TS + l)
+            p = _pix(r, l)
             inside = (y0 + r < y1) and (x0 + l < x1)
+            st[B_PX + p] = np.float32(x0 + l)
+            st[B_PY + p] = np.float32(y0 + r)
             if inside:
                 py = y0 + r
                 px = x0 + l
                 Tf = out_T[py, px]
                 lk = out_last[py, px]
                 st[B_T + p] = Tf
-                st[B_TF + p] = Tf
                 st[B_L + p] = np.float32(lk - k0) if lk >= 0 else -ONE
                 kmax = max(kmax, lk)
                 # rgb = acc + T bg, depth = accz / alpha, alpha = 1 - T: gradients w.r.t.
@@ -757,10 +757,9 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 st[B_F1 + p] = vg
                 st[B_F2 + p] = vb
                 st[B_F3 + p] = vz
-                st[B_VA + p] = va
+                st[B_VA + p] = Tf * va  # d alpha / d a_i = T_final / (1 - a_i)
             else:
                 st[B_T + p] = ONE
-                st[B_TF + p] = ONE
                 st[B_L + p] = -ONE
                 st[B_F0 + p] = ZERO
                 st[B_F1 + p] = ZERO
@@ -773,11 +772,12 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
             st[B_S3 + p] = ZERO
     if kmax < 0:
         return
-    for r in range(TS):
-        m = -ONE
-        for l in range(TS):
-            m = max(m, st[B_L + np.uint64(r * TS + l)])
-        rowlast[r] = m
+    for hh in range(2):  # last composited Gaussian of each half row
+        for r in range(TS):
+            m = -ONE
+            for l in range(8):
+                m = max(m, st[B_L + np.uint64(128 * hh + 8 * r + l)])
+            rowlast[16 * hh + r] = m
     for k in range(kmax, k0 - 1, -1):
         g = ids[k]
         mx = pack[g, P_MX]
@@ -805,19 +805,23 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
         amy = ZERO
         r0, r1, h0, h1 = _box(mx, my, pack[g, P_EX], pack[g, P_EY], x0, x1, y0, y1)
         hit = False
-        for py in range(r0, r1 + 1):
-            r = py - y0
-            if kf > rowlast[r]:  # every pixel of the row stopped before this Gaussian
+        for hh in range(h0 >> 3, h1 >> 3):
+            # trim the half rows where every pixel stopped before this Gaussian
+            ra0 = r0 - y0
+            ra1 = r1 - y0
+            while ra0 <= ra1 and kf > rowlast[16 * hh + ra0]:
+                ra0 += 1
+            while ra1 >= ra0 and kf > rowlast[16 * hh + ra1]:
+                ra1 -= 1
+            if ra1 < ra0:
                 continue
-            dy = my - np.float32(py)
             hit = True
-            cdd = C * dy * dy
-            hdy2 = HALF * dy * dy
-            rb = np.uint64(r * TS)
-            for lu in range(np.uint64(h0), np.uint64(h1)):
-                p = rb + lu
-                dx = mx - st[B_PX + lu]
-                power = HALF * (A * dx * dx + cdd) + B * dx * dy
+            pa = np.uint64(128 * hh + 8 * ra0)
+            pb = np.uint64(128 * hh + 8 * ra1 + 8)
+            for p in range(pa, pb):
+                dx = mx - st[B_PX + p]
+                dy = my - st[B_PY + p]
+                power = HALF * (A * dx * dx + C * dy * dy) + B * dx * dy
                 vis = exp_neg(power)
                 araw = o * vis
                 a = min(ALPHA_MAX, araw)
@@ -841,7 +845,7 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 s3 = st[B_S3 + p]
                 va = ((cr * Tp - s0 * ra) * f0 + (cg * Tp - s1 * ra) * f1
                       + (cb * Tp - s2 * ra) * f2 + (cz * Tp - s3 * ra) * f3
-                      + st[B_TF + p] * ra * st[B_VA + p])
+                      + ra * st[B_VA + p])
                 st[B_S0 + p] = s0 + wv * cr
                 st[B_S1 + p] = s1 + wv * cg
                 st[B_S2 + p] = s2 + wv * cb
@@ -852,7 +856,7 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 go += vis * vam
                 gA += HALF * dx * dx * vs
                 gB += dx * dy * vs
-                gC += hdy2 * vs
+                gC += HALF * dy * dy * vs
                 vmx = (A * dx + B * dy) * vs
                 vmy = (B * dx + C * dy) * vs
                 gmx += vmx
