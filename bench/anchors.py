@@ -3,14 +3,23 @@ to bench/results/anchors.json.
 
     python bench/anchors.py --build             # synth + fast build if missing, bake, measure all
     python bench/anchors.py --map MAP            # measure an existing map (its drive from map.json)
+    python bench/anchors.py --map MAP --no-bake --no-throughput --no-scaling   # retrieval only
     python bench/anchors.py --scaling-only       # only the retrieval-latency scaling test
 
 Keys: depth_median_rel_err (anchor depth vs the synthetic ground-truth depth, at
 anchors with offset 0, pixels finite in both), top1_recall / top5_recall (the
-synthetic query set: top-1 within 1.5 x spacing and 20 deg of the query, top-5
-holding the nearest such anchor), retrieval_ms per library size (synthetic
-unit descriptors, one query at a time, one thread), anchors_per_s (render +
-features + files at KITTI's full 1242x375), mb_per_km, machine.
+synthetic query sets: top-1 within 1.5 x spacing and 20 deg of the query, top-5
+holding the nearest such anchor; per map under maps, pooled per preset under
+presets, the headline is the worst preset; `vlad_only` the same without the
+geometric re-ranking), query_global_ms / query_rerank_ms (per query, features
+already extracted: VLAD + index search, and the re-ranking stage), retrieval_ms
+per library size (global stage, synthetic unit descriptors, one query at a
+time, one thread), anchors_per_s (render + features + files at KITTI's full
+1242x375), mb_per_km, machine (with the load average at start and end).
+
+Each synthetic map is evaluated on its drive's queries and, with
+--extra-queries N, on N queries of the same scene (synthesized once with the
+drive's own synth config; the first ones are the drive's queries).
 """
 from __future__ import annotations
 
@@ -18,7 +27,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -28,20 +36,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-
-def machine() -> dict:
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "torch": torch.__version__,
-            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+from machine_info import machine  # bench/ is on sys.path when a script runs
 
 
 # ----------------------------------------------------------------------------- scaling
@@ -146,26 +141,74 @@ def depth_error(lib, drive: Path) -> dict:
             "depth_anchors": len(rel)}
 
 
-def retrieval_recall(lib, drive: Path, pipeline: str, spacing: float) -> dict:
+def drive_label(map_dir: Path, drive: Path) -> tuple[str, str | None]:
+    """('town_24f', 'town') for a map of a synthetic drive; (map folder name, None) otherwise."""
+    sc = drive / "gt" / "synth_config.json"
+    if sc.is_file():
+        c = json.loads(sc.read_text())
+        return f"{c['preset']}_{c['frames']}f", c["preset"]
+    return map_dir.name, None
+
+
+def extended_queries(work: Path, drive: Path, n: int) -> tuple[Path | None, str | None]:
+    """A larger query set of the same synthetic scene: the drive's synth config with
+    `queries=n`, synthesized once into `work`. Checked to be the same scene (identical
+    mapping frames) whose first queries are the drive's own. Returns (drive folder,
+    None), or (None, why not): not synthetic, or the generator now makes another scene
+    from that config (a drive from an older generator version)."""
+    import hashlib
+
+    from gsmap.synth import SynthConfig, synthesize
+
+    sc = drive / "gt" / "synth_config.json"
+    if not sc.is_file():
+        return None, "not a synthetic drive"
+    cfg = SynthConfig.from_dict(json.loads(sc.read_text())).replace(queries=n)
+    out = work / f"queries_{cfg.preset}_{cfg.frames}f_seed{cfg.seed}_scale{cfg.scale:g}_q{n}"
+    ext = out / drive.name
+    if not (ext / "queries" / "queries.json").is_file():
+        t0 = time.perf_counter()
+        ext = synthesize(out, cfg, overwrite=True, progress=False)
+        print(f"synth {n} queries of {cfg.preset}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    sha = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
+    for f in sorted((drive / "image_02" / "data").glob("*.png")):
+        if sha(f) != sha(ext / "image_02" / "data" / f.name):
+            return None, f"frame {f.name} of {ext} differs from {drive}'s: the generator makes another scene now"
+    own = json.loads((drive / "queries" / "queries.json").read_text())["queries"]
+    more = json.loads((ext / "queries" / "queries.json").read_text())["queries"]
+    if [q["T_world_cam"] for q in own] != [q["T_world_cam"] for q in more[:len(own)]]:
+        return None, f"the first queries of {ext} are not {drive}'s"
+    return ext, None
+
+
+def retrieval_recall(lib, queries_dir: Path, pipeline: str, spacing: float, rerank_cfg=None) -> dict:
+    """Recall of VLAD alone and of VLAD + geometric re-ranking on one query set, and
+    the per-query cost of each stage (query features already extracted)."""
+    from gsmap.anchors.rerank import RerankConfig
     from gsmap.features import get_pipeline
     from gsmap.geometry import yaw_of
     from gsmap.io.images import read_rgb
 
-    qj = json.loads((drive / "queries" / "queries.json").read_text())
+    rerank_cfg = rerank_cfg or RerankConfig()
+    qj = json.loads((queries_dir / "queries.json").read_text())
     extractor, _ = get_pipeline(pipeline, max_keypoints=lib.manifest["features"][lib.default_extractor].get("max_keypoints"))
     centres = np.array([a.centre for a in lib.anchors])
     yaws = np.array([yaw_of(a.T_world_cam) for a in lib.anchors])
-    top1 = top5 = 0
-    rows = []
-    ms = []
+    hits = {"vlad": [0, 0], "reranked": [0, 0]}
+    rows, ms_global, ms_rerank, cpu_global, cpu_rerank = [], [], [], [], []
     for q in qj["queries"]:
         T = np.asarray(q["T_world_cam"], np.float64)
-        img = read_rgb(drive / "queries" / q["image"])
-        f = extractor.extract(img)
-        t0 = time.perf_counter()
+        f = extractor.extract(read_rgb(queries_dir / q["image"]))
+        t0, c0 = time.perf_counter(), time.process_time()
         g = lib.global_descriptor(f, extractor=extractor.name)
-        top = lib.retrieve(g, 5, extractor=extractor.name)
-        ms.append((time.perf_counter() - t0) * 1000)
+        top_v = lib.retrieve(g, 5, extractor=extractor.name)
+        t1, c1 = time.perf_counter(), time.process_time()
+        top_r = lib.retrieve(g, 5, extractor=extractor.name, query_features=f, rerank=rerank_cfg)
+        t2, c2 = time.perf_counter(), time.process_time()
+        ms_global.append((t1 - t0) * 1000)
+        ms_rerank.append((t2 - t1) * 1000)  # includes its own global search (~0.1 ms)
+        cpu_global.append((c1 - c0) * 1000)  # CPU time of all threads: less sensitive to a loaded machine
+        cpu_rerank.append((c2 - c1) * 1000)
         dist = np.linalg.norm(centres - T[:3, 3], axis=1)
         dyaw = np.degrees(np.abs(np.arctan2(np.sin(yaws - yaw_of(T)), np.cos(yaws - yaw_of(T)))))
         good = (dist <= 1.5 * spacing) & (dyaw <= 20.0)
@@ -174,17 +217,28 @@ def retrieval_recall(lib, drive: Path, pipeline: str, spacing: float) -> dict:
         # told apart by heading
         nearest = int(heading_ok[np.lexsort((dyaw[heading_ok], np.round(dist[heading_ok], 2)))[0]]) \
             if len(heading_ok) else -1
-        ids = [i for i, _ in top]
-        ok1 = bool(ids and good[ids[0]])
-        ok5 = nearest in ids
-        top1 += ok1
-        top5 += ok5
-        rows.append({"query": q["name"], "top1": lib.anchors[ids[0]].name if ids else None,
-                     "top1_dist_m": round(float(dist[ids[0]]), 2) if ids else None, "ok1": ok1, "ok5": ok5})
+        row = {"query": q["name"], "nearest": lib.anchors[nearest].name if nearest >= 0 else None}
+        for key, top in (("vlad", top_v), ("reranked", top_r)):
+            ids = [i for i, _ in top]
+            ok1, ok5 = bool(ids and good[ids[0]]), nearest in ids
+            hits[key][0] += ok1
+            hits[key][1] += ok5
+            row[key] = {"top1": lib.anchors[ids[0]].name if ids else None,
+                        "top1_dist_m": round(float(dist[ids[0]]), 2) if ids else None, "ok1": ok1, "ok5": ok5,
+                        "nearest_rank": ids.index(nearest) if nearest in ids else None}
+        rows.append(row)
     n = max(1, len(qj["queries"]))
-    return {"top1_recall": round(top1 / n, 4), "top5_recall": round(top5 / n, 4), "queries": len(qj["queries"]),
-            "query_retrieval_ms": round(float(np.median(ms)), 3) if ms else None,
-            "failures": [r for r in rows if not (r["ok1"] and r["ok5"])][:20]}
+    pct = lambda v, p: round(float(np.percentile(v, p)), 3) if v else None  # noqa: E731
+    return {"queries": len(qj["queries"]),
+            "top1_recall": round(hits["reranked"][0] / n, 4), "top5_recall": round(hits["reranked"][1] / n, 4),
+            "vlad_only": {"top1_recall": round(hits["vlad"][0] / n, 4), "top5_recall": round(hits["vlad"][1] / n, 4)},
+            "global_ms": pct(ms_global, 50), "global_p95_ms": pct(ms_global, 95),
+            "rerank_ms": pct(ms_rerank, 50), "rerank_p95_ms": pct(ms_rerank, 95),
+            "global_cpu_ms": pct(cpu_global, 50), "rerank_cpu_ms": pct(cpu_rerank, 50),
+            "rerank_cpu_p95_ms": pct(cpu_rerank, 95),
+            "rerank_config": {k: getattr(rerank_cfg, k) for k in rerank_cfg.__dataclass_fields__},
+            "failures": [r for r in rows if not all(r["reranked"][k] for k in ("ok1", "ok5"))][:20],
+            "vlad_failures": sum(not all(r["vlad"][k] for k in ("ok1", "ok5")) for r in rows)}
 
 
 def throughput(map_dir: Path, lib, pipeline: str, n: int = 8, full_size=(1242, 375)) -> dict:
@@ -241,22 +295,63 @@ def library_size(map_dir: Path, lib) -> dict:
             "image_size": [lib.anchors[0].width, lib.anchors[0].height]}
 
 
-def accuracy(map_dir: Path, cfg, overwrite: bool) -> dict:
+def accuracy(map_dir: Path, cfg, *, overwrite: bool, bake: bool, work: Path, extra_queries: int, rerank_cfg) -> dict:
     from gsmap.anchors.bake import bake_anchors
     from gsmap.anchors.store import AnchorLibrary
 
-    t0 = time.perf_counter()
-    bake_anchors(map_dir, cfg.replace(overwrite=overwrite))
-    bake_s = time.perf_counter() - t0
+    bake_s = None
+    if bake:
+        t0 = time.perf_counter()
+        bake_anchors(map_dir, cfg.replace(overwrite=overwrite))
+        bake_s = time.perf_counter() - t0
     lib = AnchorLibrary.load(map_dir)
-    src = json.loads((map_dir / "map.json").read_text())["source"]["path"]
-    drive = Path(src)
-    res = {"bake_s": round(bake_s, 1), "bake_anchors_per_s_map_res": round(len(lib) / bake_s, 3) if overwrite else None}
+    spacing = float(json.loads((map_dir / "anchors" / "config.json").read_text())["spacing"])
+    pipeline = lib.manifest["features"][lib.default_extractor]["pipeline"]
+    drive = Path(json.loads((map_dir / "map.json").read_text())["source"]["path"])
+    label, preset = drive_label(map_dir, drive)
+    res = {"map": str(map_dir), "preset": preset, "spacing": spacing,
+           "bake_s": round(bake_s, 1) if bake_s else None,
+           "bake_anchors_per_s_map_res": round(len(lib) / bake_s, 3) if bake_s and overwrite else None}
     res.update(library_size(map_dir, lib))
     res.update(depth_error(lib, drive))
+    sets = {}
     if (drive / "queries" / "queries.json").is_file():
-        res.update(retrieval_recall(lib, drive, cfg.features[0], cfg.spacing))
-    return res
+        sets["drive"] = retrieval_recall(lib, drive / "queries", pipeline, spacing, rerank_cfg)
+        if extra_queries > sets["drive"]["queries"]:
+            ext, why = extended_queries(work, drive, extra_queries)
+            if ext is not None:
+                sets[f"synth_q{extra_queries}"] = retrieval_recall(lib, ext / "queries", pipeline, spacing, rerank_cfg)
+            else:
+                res["extra_queries_skipped"] = why
+                print(f"{label}: no extra queries ({why})", file=sys.stderr, flush=True)
+    if sets:
+        res["query_sets"] = sets
+        big = max(sets.values(), key=lambda r: r["queries"])  # the extended set holds the drive's queries
+        for k in ("queries", "top1_recall", "top5_recall", "vlad_only", "global_ms", "rerank_ms", "rerank_p95_ms",
+                  "global_cpu_ms", "rerank_cpu_ms", "rerank_cpu_p95_ms"):
+            res[k] = big[k]
+    return label, res
+
+
+def per_preset(per_map: dict) -> dict:
+    """Recall pooled over the maps of each synthetic preset (each map's largest query set)."""
+    out: dict[str, dict] = {}
+    for label, r in per_map.items():
+        if r.get("preset") is None or "queries" not in r:
+            continue
+        p = out.setdefault(r["preset"], {"maps": [], "queries": 0, "_h1": 0, "_h5": 0, "_v1": 0, "_v5": 0})
+        n = r["queries"]
+        p["maps"].append(label)
+        p["queries"] += n
+        p["_h1"] += round(r["top1_recall"] * n)
+        p["_h5"] += round(r["top5_recall"] * n)
+        p["_v1"] += round(r["vlad_only"]["top1_recall"] * n)
+        p["_v5"] += round(r["vlad_only"]["top5_recall"] * n)
+    for p in out.values():
+        n = max(1, p["queries"])
+        p["top1_recall"], p["top5_recall"] = round(p.pop("_h1") / n, 4), round(p.pop("_h5") / n, 4)
+        p["vlad_only"] = {"top1_recall": round(p.pop("_v1") / n, 4), "top5_recall": round(p.pop("_v5") / n, 4)}
+    return out
 
 
 def main() -> None:
@@ -269,11 +364,17 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=0.5)
     ap.add_argument("--anchor-preset", default="default")
     ap.add_argument("--set", action="append", default=[], help="AnchorConfig override key=value (JSON value)")
+    ap.add_argument("--rerank-set", action="append", default=[], help="RerankConfig override key=value (JSON value)")
+    ap.add_argument("--extra-queries", type=int, default=60,
+                    help="also evaluate retrieval on this many queries of each synthetic scene (synthesized once "
+                         "into --work; 0 = only the drive's own queries)")
     ap.add_argument("--sizes", default="1000,10000,100000,1000000")
     ap.add_argument("--dim", type=int, default=256, help="descriptor dims of the scaling test")
     ap.add_argument("--scaling-only", action="store_true")
     ap.add_argument("--no-scaling", action="store_true")
     ap.add_argument("--no-overwrite", action="store_true", help="reuse an existing bake")
+    ap.add_argument("--no-bake", action="store_true", help="measure the libraries as they are (no bake at all)")
+    ap.add_argument("--no-throughput", action="store_true", help="skip the full-resolution throughput test")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "anchors.json")
     ap.add_argument("--scaling-from", type=Path, default=None, help="take retrieval_ms from this earlier result file")
     args = ap.parse_args()
@@ -283,14 +384,19 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s: %(message)s")
 
     from gsmap.anchors.config import PRESETS
+    from gsmap.anchors.rerank import RerankConfig
     from gsmap.config import resolve
 
-    over = {}
-    for kv in args.set:
-        k, _, v = kv.partition("=")
-        val = json.loads(v)
-        over[k] = tuple(val) if isinstance(val, list) else val
-    cfg = resolve(PRESETS, args.anchor_preset, **over)
+    def overrides(pairs):
+        over = {}
+        for kv in pairs:
+            k, _, v = kv.partition("=")
+            val = json.loads(v)
+            over[k] = tuple(val) if isinstance(val, list) else val
+        return over
+
+    cfg = resolve(PRESETS, args.anchor_preset, **overrides(args.set))
+    rerank_cfg = RerankConfig(**overrides(args.rerank_set))
     result: dict = {"config": cfg.to_dict(), "machine": machine()}
     if not args.scaling_only:
         maps = list(args.map)
@@ -299,26 +405,40 @@ def main() -> None:
             maps += [ensure_map(args.work, p, args.frames, args.scale) for p in args.presets.split(",")]
         per_map = {}
         for m in maps:
-            r = accuracy(m, cfg, overwrite=not args.no_overwrite)
-            from gsmap.anchors.store import AnchorLibrary
+            label, r = accuracy(m, cfg, overwrite=not args.no_overwrite, bake=not args.no_bake, work=args.work,
+                                extra_queries=args.extra_queries, rerank_cfg=rerank_cfg)
+            if not args.no_throughput:
+                from gsmap.anchors.store import AnchorLibrary
 
-            r.update(throughput(m, AnchorLibrary.load(m), cfg.features[0]))
-            per_map[m.name] = r
-            print(f"{m.name}: {json.dumps({k: v for k, v in r.items() if k != 'failures'})}", file=sys.stderr, flush=True)
+                r.update(throughput(m, AnchorLibrary.load(m), cfg.features[0]))
+            per_map[label] = r
+            print(f"{label}: {json.dumps({k: v for k, v in r.items() if k != 'query_sets'})}", file=sys.stderr, flush=True)
         if per_map:
             result["maps"] = per_map
-            first = next(iter(per_map.values()))
-            for k in ("depth_median_rel_err", "top1_recall", "top5_recall", "anchors_per_s", "mb_per_km"):
+            presets = per_preset(per_map)
+            result["presets"] = presets
+            for k in ("depth_median_rel_err", "anchors_per_s", "mb_per_km"):
                 vals = [r.get(k) for r in per_map.values() if r.get(k) is not None]
-                result[k] = (min(vals) if k in ("top1_recall", "top5_recall", "anchors_per_s") else max(vals)) if vals else first.get(k)
+                result[k] = (min(vals) if k == "anchors_per_s" else max(vals)) if vals else None
+            # headline recall: the worst preset
+            for k in ("top1_recall", "top5_recall"):
+                result[k] = min(p[k] for p in presets.values()) if presets else None
+            result["vlad_only"] = {k: min(p["vlad_only"][k] for p in presets.values()) if presets else None
+                                   for k in ("top1_recall", "top5_recall")}
+            for k in ("global_ms", "rerank_ms", "rerank_p95_ms", "global_cpu_ms", "rerank_cpu_ms", "rerank_cpu_p95_ms"):
+                vals = [r[k] for r in per_map.values() if r.get(k) is not None]
+                result[f"query_{k}"] = max(vals) if vals else None
     if args.scaling_from is not None:
         prev = json.loads(args.scaling_from.read_text())
         result["retrieval_ms"], result["retrieval_detail"] = prev["retrieval_ms"], prev["retrieval_detail"]
-        result["retrieval_machine"] = prev.get("machine")
+        result["retrieval_machine"] = prev.get("retrieval_machine") or prev.get("machine")
+        result["retrieval_note"] = (f"global-stage scaling numbers taken from an earlier run ({args.scaling_from.name}); "
+                                    "the global stage (VLAD + faiss) is unchanged since")
     elif not args.no_scaling:
         sc = scaling([int(s) for s in args.sizes.split(",")], args.dim)
         result["retrieval_ms"] = {k: v["ms"] for k, v in sc.items()}
         result["retrieval_detail"] = sc
+    result["load_avg_at_end"] = list(os.getloadavg())
     args.out.parent.mkdir(parents=True, exist_ok=True)
     from gsmap.io.atomic import atomic_write_json
 

@@ -166,6 +166,13 @@ def rerank(lib, query_features, shortlist: list[tuple[int, float]], k: int, *, e
     vlad_rank = {i: r for r, i in enumerate(ids)}
     fq = strongest(query_features, cfg.max_keypoints)
     fa = [strongest(lib.features(extractor, lib.anchors[i].name), cfg.max_keypoints) for i in ids]
+    dims = {f.descriptors.shape[1] for f in fa if len(f)}
+    if len(fq) and dims and dims != {fq.descriptors.shape[1]}:
+        from gsmap.errors import InputError
+
+        raise InputError(f"query descriptors are {fq.descriptors.shape[1]}-d but the anchors' {extractor!r} features "
+                         f"are {'/'.join(map(str, sorted(dims)))}-d", lib.mpath,
+                         hint=f"re-rank with {extractor!r} query features")
     m = mutual_ratio_matches(fq.descriptors, [f.descriptors for f in fa], cfg.ratio)
     n_matches = {i: len(mm[0]) for i, mm in zip(ids, m)}
     by_matches = sorted(ids, key=lambda i: (-n_matches[i], vlad_rank[i]))

@@ -155,3 +155,13 @@ def test_library_retrieve_with_features_reranks_and_keeps_the_prior(corridor):
     top = lib.retrieve(g, 3, prior_xyz=prior, radius=2.5, query_features=fq)
     assert top and all(np.linalg.norm(lib.anchors[i].centre - prior) <= 2.5 for i, _ in top)
     assert lib.retrieve(g, 3, prior_xyz=[500.0, 0, 0], radius=2.0, query_features=fq) == []
+
+
+def test_features_of_another_extractor_are_refused(corridor):
+    from gsmap.errors import InputError
+    from gsmap.features import Features
+
+    lib = corridor
+    other = Features(np.zeros((20, 2), np.float32), np.ones((20, 64), np.float32), np.ones(20, np.float32), (W, H))
+    with pytest.raises(InputError, match="query descriptors are 64-d but the anchors' 'sift' features are 128-d"):
+        rerank(lib, other, [(0, 0.5), (1, 0.4)], 2, extractor="sift", K_q=K)
