@@ -54,11 +54,11 @@ def render_corridor(map_dir: Path, T_world_cam, scale: int = 1):
     return (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def snapshot(root: Path) -> dict[str, tuple[int, int]]:
-    """Every file and folder under root: (size, mtime_ns)."""
+def snapshot(root: Path, folders: bool = True) -> dict[str, tuple[int, int]]:
+    """Every file (and folder) under root: (size, mtime_ns)."""
     out = {}
     for dirpath, dirs, files in os.walk(root):
-        for n in dirs + files:
+        for n in (dirs if folders else []) + files:
             p = Path(dirpath) / n
             st = p.stat()
             out[str(p.relative_to(root))] = (st.st_size if p.is_file() else 0, st.st_mtime_ns)
