@@ -551,10 +551,11 @@ def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out
     nw = wstart.shape[0] - 1
     for w in prange(nw):
         st = np.empty(NPF * TS * TS, np.float32)
+        alive = np.empty(2 * TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
             tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T,
-                                      out_accz, out_last, st)
+                                      out_accz, out_last, st, alive)
 
 
 # Scratch of one tile: flat float32 planes of 256 lanes.  Inside a plane the pixels are
@@ -579,12 +580,13 @@ def _pix(r, l):
 
 @njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
 def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last,
-              st):
+              st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
     Gaussian relative to the tile start (exact in float32).  Each Gaussian is applied to
-    the pixels of its box's rows in the 8-column halves the box touches; the per-pixel
-    tests are the exact ones."""
+    the pixels of its box's rows in the 8-column halves the box touches, less the half
+    rows at either end where every pixel has finished (``alive`` [32] counts the
+    compositing pixels of each half row); the per-pixel tests are the exact ones."""
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
@@ -593,11 +595,14 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
     y1 = min(y0 + TS, H)
     k0 = tile_start[t]
     nalive = 0  # pixels still compositing
+    for r in range(2 * TS):
+        alive[r] = 0
     for r in range(TS):
         for l in range(TS):
             p = _pix(r, l)
             inside = (y0 + r < y1) and (x0 + l < x1)
             nalive += 1 if inside else 0
+            alive[16 * (l >> 3) + r] += 1 if inside else 0
             st[F_T + p] = ONE if inside else -ONE
             st[F_L + p] = -ONE
             st[F_R + p] = ZERO
@@ -625,11 +630,17 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
         r0, r1, h0, h1 = _box(mx, my, pack[g, P_EX], pack[g, P_EY], x0, x1, y0, y1)
         if r1 < r0:
             continue
-        r0 -= y0
-        r1 -= y0
         for hh in range(h0 >> 3, h1 >> 3):
-            pa = np.uint64(128 * hh + 8 * r0)
-            pb = np.uint64(128 * hh + 8 * r1 + 8)
+            ra0 = r0 - y0
+            ra1 = r1 - y0
+            while ra0 <= ra1 and alive[16 * hh + ra0] == 0:
+                ra0 += 1
+            while ra1 >= ra0 and alive[16 * hh + ra1] == 0:
+                ra1 -= 1
+            if ra1 < ra0:
+                continue
+            pa = np.uint64(128 * hh + 8 * ra0)
+            pb = np.uint64(128 * hh + 8 * ra1 + 8)
             nev += np.int64(pb - pa)
             nst = ZERO
             for p in range(pa, pb):
@@ -652,7 +663,13 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
                 Lp = st[F_L + p]
                 st[F_L + p] = Lp + cf * (kf - Lp)
                 nst += sf
-            nalive -= np.int64(nst)
+            if nst > ZERO:  # some pixels finished: recount the run's half rows (rare)
+                nalive -= np.int64(nst)
+                for r in range(ra0, ra1 + 1):
+                    c = 0
+                    for l in range(8):
+                        c += 1 if st[F_T + np.uint64(128 * hh + 8 * r + l)] > ZERO else 0
+                    alive[16 * hh + r] = c
     for py in range(y0, y1):
         for px in range(x0, x1):
             p = _pix(py - y0, px - x0)
