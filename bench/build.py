@@ -109,16 +109,20 @@ def main(argv=None) -> dict:
         res["part_machines"][part] = {"load_avg_at_start": res["machine"]["load_avg_at_start"],
                                       "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
 
+    def record(preset: str, r: dict) -> dict:
+        """The town build of a preset: its row and headline keys."""
+        res[f"town_{preset}"] = r
+        res[f"{preset}_minutes"] = r.get("wall_seconds", float("nan")) / 60
+        res[f"{preset}_cpu_minutes"] = r.get("cpu_seconds", float("nan")) / 60
+        res[f"{preset}_psnr"] = r.get("psnr")
+        res[f"{preset}_ssim"] = r.get("ssim")
+        res["drives"][f"town/{preset}"] = r.get("psnr")
+        return r
+
     if "fast" in parts:
-        r = run_build(town, work / "town_fast", "fast", **fast_over)
-        res["town_fast"] = r
-        res["fast_minutes"] = r.get("wall_seconds", float("nan")) / 60
-        res["fast_cpu_minutes"] = r.get("cpu_seconds", float("nan")) / 60
-        res["fast_psnr"] = r.get("psnr")
-        res["fast_ssim"] = r.get("ssim")
+        r = record("fast", run_build(town, work / "town_fast", "fast", **fast_over))
         res["depth_median_rel_err"] = r.get("depth_gt_median_rel")
         res["peak_gib"] = r.get("peak_gib")
-        res["drives"]["town/fast"] = r.get("psnr")
         ran("fast")
     if "background" in parts:
         bg = run_build(town, work / "town_fast_bg", "fast", rigid_nodes=False, deformable_nodes=False, **fast_over)
@@ -129,14 +133,8 @@ def main(argv=None) -> dict:
             res["dynamic_psnr_gain_note"] = "town fast build with rigid+deformable nodes vs a background-only build"
         ran("background")
     if "default" in parts:
-        d = run_build(town, work / "town_default", "default")
-        res["town_default"] = d
-        res["default_minutes"] = d.get("wall_seconds", float("nan")) / 60
-        res["default_cpu_minutes"] = d.get("cpu_seconds", float("nan")) / 60
-        res["default_psnr"] = d.get("psnr")
-        res["default_ssim"] = d.get("ssim")
+        d = record("default", run_build(town, work / "town_default", "default"))
         res["default_depth_median_rel_err"] = d.get("depth_gt_median_rel")
-        res["drives"]["town/default"] = d.get("psnr")
         res.pop("default_note", None)
         ran("default")
     if "presets" in parts and not a.quick:
