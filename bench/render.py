@@ -58,8 +58,12 @@ def timed(fn, reps: int, warmup: int = 1):
     return float(np.median(wall) * 1e3), float(np.median(cpu) * 1e3), [round(w * 1e3, 1) for w in wall]
 
 
+STAGES = ("project_nograd", "radix_argsort_u32", "pack_sorted", "bin_gaussians", "make_schedule", "raster_fwd",
+          "raster_bwd", "project_bwd")
+
+
 class KernelTimer:
-    """Wall time spent inside the numba compositing kernels (monkey-patched wrappers)."""
+    """Wall time spent inside the numba kernels of the cpu backend (monkey-patched wrappers)."""
 
     def __init__(self, names=("raster_fwd", "raster_bwd")):
         self.names = names
@@ -244,6 +248,55 @@ def forward_stats(g, cam, reps):
     }
 
 
+def stage_breakdown(g: Gaussians, cam, reps: int) -> dict:
+    """Median wall ms per call of each numba stage of a fwd+bwd step, and the rest
+    (Python, torch autograd, the loss) as the difference to the whole step."""
+    step = fwd_bwd_fn(g, cam)
+    step()
+    per = {k: [] for k in STAGES}
+    whole = []
+    for _ in range(reps):
+        with KernelTimer(STAGES) as kt:
+            t0 = time.perf_counter()
+            step()
+            whole.append(time.perf_counter() - t0)
+        for k in STAGES:
+            per[k].append(kt.t[k])
+    out = {k: round(float(np.median(v)) * 1e3, 2) for k, v in per.items()}
+    out["step_ms"] = round(float(np.median(whole)) * 1e3, 2)
+    out["other_ms"] = round(out["step_ms"] - sum(out[k] for k in STAGES), 2)
+    out["loadavg"] = list(os.getloadavg())
+    return out
+
+
+def baseline_ratio(g: Gaussians, cam, reps: int) -> dict:
+    """PyTorch tile baseline vs the cpu backend on one scene, fwd+bwd of the same loss.
+    The runs alternate (one baseline run, then three of ours) so that a change of the
+    machine's load hits both; medians of each."""
+    fb, fc = fwd_bwd_fn(g, cam, "torch_tiles"), fwd_bwd_fn(g, cam, "cpu")
+    fb()
+    fc()
+    tb, tc = [], []
+    load0 = list(os.getloadavg())
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fb()
+        tb.append(time.perf_counter() - t0)
+        for _ in range(3):
+            t0 = time.perf_counter()
+            fc()
+            tc.append(time.perf_counter() - t0)
+    with torch.no_grad():  # same answer?
+        rgb_b, _, _ = torch_tile_rasterize(g, cam)
+        r_c = render_rgbd(g, cam, backend="cpu")
+    mb, mc = float(np.median(tb)) * 1e3, float(np.median(tc)) * 1e3
+    return {"scene": f"{cam.width}x{cam.height}, {len(g)} Gaussians, forward+backward",
+            "speedup": round(mb / mc, 1), "torch_tiles_ms": round(mb, 1), "cpu_ms": round(mc, 1),
+            "torch_tiles_runs_ms": [round(t * 1e3, 1) for t in tb], "cpu_runs_ms": [round(t * 1e3, 1) for t in tc],
+            "max_abs_rgb_diff": float((rgb_b - r_c.rgb).abs().max()),
+            "loadavg_start": load0, "loadavg_end": list(os.getloadavg())}
+
+
 _SUB_FIRST = r"""
 import os, sys, time, json
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -363,21 +416,23 @@ def main(argv=None):
         sc["fwdbwd_ms_vs_n_621x188"][str(n)] = ms
     res["scaling"] = sc
 
-    # baseline
+    # where the time of one 50k fwd+bwd call goes (the baseline's configuration)
+    res["fwdbwd_stages_621x188_50k"] = stage_breakdown(scenes[50_000], half, reps)
+
+    # baseline: the same scene, the same loss, forward + backward, runs interleaved with ours
     if not args.no_baseline:
-        nb = 20_000 if q else 50_000
-        gb = scenes.get(nb) or driving_scene(nb, seed=0)
-        tb = timed(fwd_bwd_fn(gb, half, "torch_tiles"), 1 if q else 3, warmup=1)[0]
-        tc = timed(fwd_bwd_fn(gb, half, "cpu"), reps)[0]
-        # same answer?
-        with torch.no_grad():
-            rgb_b, _, a_b = torch_tile_rasterize(gb, half)
-            r_c = render_rgbd(gb, half, backend="cpu")
-        res["speedup_vs_torch_tiles"] = round(tb / tc, 1)
-        res["torch_tiles_baseline"] = {"scene": f"621x188, {nb} Gaussians, forward+backward",
-                                       "torch_tiles_ms": round(tb, 1), "cpu_ms": round(tc, 1),
-                                       "max_abs_rgb_diff": float((rgb_b - r_c.rgb).abs().max())}
-        print(f"[render bench] torch tiles {tb:.0f} ms vs cpu {tc:.1f} ms", file=sys.stderr)
+        runs = {}
+        for nb in ((20_000,) if q else (50_000, N300)):
+            gb = scenes.get(nb) or driving_scene(nb, seed=0)
+            runs[nb] = baseline_ratio(gb, half, 1 if q else max(5, reps))
+            print(f"[render bench] {nb}: torch tiles {runs[nb]['torch_tiles_ms']:.0f} ms vs cpu "
+                  f"{runs[nb]['cpu_ms']:.1f} ms: x{runs[nb]['speedup']}", file=sys.stderr)
+        head = 20_000 if q else 50_000
+        res["speedup_vs_torch_tiles"] = runs[head]["speedup"]
+        res["speedup_vs_torch_tiles_config"] = runs[head]["scene"]
+        res["speedup_vs_torch_tiles_by_n"] = {str(k): v["speedup"] for k, v in runs.items()}
+        res["torch_tiles_baseline"] = runs[head]
+        res["torch_tiles_baseline_by_n"] = {str(k): v for k, v in runs.items()}
 
     # memory (fresh process)
     pk = subprocess_json(_SUB_PEAK.format(root=str(ROOT), n=N1M, W=1242, H=375))
