@@ -651,18 +651,17 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
                 Tp = st[F_T + p]
                 nT = Tp * (ONE - a)
                 valid = (power >= ZERO) & (a >= ALPHA_THR) & (Tp > ZERO)
-                cf = np.float32(valid & (nT > T_MIN))
-                sf = np.float32(valid & (nT <= T_MIN))
-                w = (a * Tp) * cf
+                comp = valid & (nT > T_MIN)
+                stop = valid & (nT <= T_MIN)
+                w = (a * Tp) if comp else ZERO
                 st[F_R + p] += w * cr
                 st[F_G + p] += w * cg
                 st[F_B + p] += w * cb
                 st[F_Z + p] += w * cz
-                # composited: nT; stopped here: -Tp (finished); otherwise unchanged (exact)
-                st[F_T + p] = Tp * (ONE - cf - sf - sf) + cf * nT
-                Lp = st[F_L + p]
-                st[F_L + p] = Lp + cf * (kf - Lp)
-                nst += sf
+                # composited: nT; stopped here: -Tp (finished); otherwise unchanged
+                st[F_T + p] = nT if comp else (-Tp if stop else Tp)
+                st[F_L + p] = kf if comp else st[F_L + p]
+                nst += ONE if stop else ZERO
             if nst > ZERO:  # some pixels finished: recount the run's half rows (rare)
                 nalive -= np.int64(nst)
                 for r in range(ra0, ra1 + 1):
