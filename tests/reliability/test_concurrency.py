@@ -93,7 +93,8 @@ def test_second_bake_refused_then_stale_lock_taken_over(town_map, tmp_path):
         second = gsmap("bake-anchors", m)
         assert second.returncode == 2, second.stderr
         lines = second.stderr.strip().splitlines()
-        assert len(lines) == 1 and f"another bake holds the lock (pid {first.pid})" in lines[0] and str(lock) in lines[0]
+        assert len(lines) == 1 and str(lock) in lines[0]
+        assert f"another bake holds the lock (pid {first.pid})" in lines[0]
     finally:
         first.send_signal(signal.SIGKILL)
         first.wait()

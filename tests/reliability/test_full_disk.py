@@ -64,10 +64,11 @@ def test_read_only_map_left_intact(town_map, tmpfs):
     fs = tmpfs("64m", src=town_map.map_dir, read_only=True)
     m = fs / town_map.map_dir.name
     before = snapshot(m)
-    one_line(gsmap("build", town_map.drive, "-o", m, *BUILD_ARGS, "--overwrite", "--quiet"), "Read-only file system", str(m))
-    one_line(gsmap("bake-anchors", m, "--overwrite", "--quiet"), "Read-only file system", str(m / "anchors"))
-    one_line(gsmap("render", m, "--frame", "1", "-o", m / "r.png", "--quiet"), "Read-only file system", "r.png")
-    one_line(gsmap("eval", m, town_map.drive / "queries", "--limit", "1", "--quiet"), "Read-only file system", str(m / "eval"))
+    ro = "Read-only file system"
+    one_line(gsmap("build", town_map.drive, "-o", m, *BUILD_ARGS, "--overwrite", "--quiet"), ro, str(m))
+    one_line(gsmap("bake-anchors", m, "--overwrite", "--quiet"), ro, str(m / "anchors"))
+    one_line(gsmap("render", m, "--frame", "1", "-o", m / "r.png", "--quiet"), ro, "r.png")
+    one_line(gsmap("eval", m, town_map.drive / "queries", "--limit", "1", "--quiet"), ro, str(m / "eval"))
     assert snapshot(m) == before
     assert load_map(m).nodes and AnchorLibrary.load(m).verify_all() > 0
 
