@@ -165,3 +165,13 @@ def test_features_of_another_extractor_are_refused(corridor):
     other = Features(np.zeros((20, 2), np.float32), np.ones((20, 64), np.float32), np.ones(20, np.float32), (W, H))
     with pytest.raises(InputError, match="query descriptors are 64-d but the anchors' 'sift' features are 128-d"):
         rerank(lib, other, [(0, 0.5), (1, 0.4)], 2, extractor="sift", K_q=K)
+
+
+def test_a_query_without_keypoints_keeps_the_vlad_order(corridor):
+    from gsmap.features import Features
+
+    lib = corridor
+    none = Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), np.zeros(0, np.float32), (W, H))
+    shortlist = [(3, 0.9), (0, 0.8), (5, 0.7)]
+    r = rerank(lib, none, shortlist, 2, extractor="sift", K_q=K)
+    assert r.method == "matches" and r.ids == [3, 0] and set(r.matches.values()) == {0}
