@@ -540,14 +540,16 @@ def make_schedule(tile_cost, nworkers):
 
 @njit(parallel=True, **_OPTS)
 def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz,
-               out_last, tile_evals):
+               out_last, out_flags, tile_evals):
     """Front-to-back compositing of rgb + z per 16x16 tile, tiles dealt to the workers by
     the schedule (tlist, wstart).
 
     Writes the outputs out_rgb [H,W,3] (with (1 - alpha) bg [3] added), out_depth [H,W]
     (expected z, 0 where alpha = 0), out_alpha [H,W], and what the backward reads:
     out_T [H,W] final transmittance, out_accz [H,W] sum(w z), out_last [H,W] int32
-    index (into ids) of the last Gaussian composited at the pixel, -1 if none."""
+    index (into ids) of the last Gaussian composited at the pixel, -1 if none, and
+    out_flags [n_isect] uint8: bit h set when the intersection composited some pixel in
+    the tile's 8-column half h (the backward skips the others: their gradient is 0)."""
     nw = wstart.shape[0] - 1
     for w in prange(nw):
         st = np.empty(NPF * TS * TS, np.float32)
@@ -555,7 +557,7 @@ def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
             tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T,
-                                      out_accz, out_last, st, alive)
+                                      out_accz, out_last, out_flags, st, alive)
 
 
 # Scratch of one tile: flat float32 planes of 256 lanes.  Inside a plane the pixels are
@@ -580,7 +582,7 @@ def _pix(r, l):
 
 @njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
 def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last,
-              st, alive):
+              out_flags, st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
     Gaussian relative to the tile start (exact in float32).  Each Gaussian is applied to
@@ -615,6 +617,7 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
     for k in range(k0, tile_start[t + 1]):
         if nalive <= 0:
             break
+        out_flags[k] = 0
         g = ids[k]
         mx = pack[g, P_MX]
         my = pack[g, P_MY]
@@ -630,6 +633,7 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
         r0, r1, h0, h1 = _box(mx, my, pack[g, P_EX], pack[g, P_EY], x0, x1, y0, y1)
         if r1 < r0:
             continue
+        flags = 0
         for hh in range(h0 >> 3, h1 >> 3):
             ra0 = r0 - y0
             ra1 = r1 - y0
@@ -643,6 +647,7 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
             pb = np.uint64(128 * hh + 8 * ra1 + 8)
             nev += np.int64(pb - pa)
             nst = ZERO
+            ncomp = ZERO
             for p in range(pa, pb):
                 dx = mx - st[F_PX + p]
                 dy = my - st[F_PY + p]
@@ -662,6 +667,9 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
                 st[F_T + p] = nT if comp else (-Tp if stop else Tp)
                 st[F_L + p] = kf if comp else st[F_L + p]
                 nst += ONE if stop else ZERO
+                ncomp += ONE if comp else ZERO
+            if ncomp > ZERO:
+                flags |= 1 << hh
             if nst > ZERO:  # some pixels finished: recount the run's half rows (rare)
                 nalive -= np.int64(nst)
                 for r in range(ra0, ra1 + 1):
@@ -669,6 +677,7 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
                     for l in range(8):
                         c += 1 if st[F_T + np.uint64(128 * hh + 8 * r + l)] > ZERO else 0
                     alive[16 * hh + r] = c
+        out_flags[k] = flags
     for py in range(y0, y1):
         for px in range(x0, x1):
             p = _pix(py - y0, px - x0)
@@ -688,8 +697,8 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
 
 
 @njit(parallel=True, **_OPTS)
-def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth,
-               v_alpha, vis, rank, colors_per_visible, g_xy, g_abs, g_geom, g_col):
+def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
+               v_depth, v_alpha, vis, rank, colors_per_visible, g_xy, g_abs, g_geom, g_col):
     """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]).
 
     For each visible Gaussian i = vis[k] (depth rank rank[k]) it writes row i of g_xy
@@ -704,7 +713,7 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
         st = np.empty(NPB * TS * TS, np.float32)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth,
+            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth,
                       v_alpha, st, buf, w, rowlast)
     for k in prange(n):
         j = rank[k]
@@ -729,8 +738,8 @@ NPB = 13  # backward planes: T (running), last, S r g b z, dL/dfeat r g b z, T_f
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
-def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, v_rgb, v_depth, v_alpha, st, buf,
-              w, rowlast):
+def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth, v_alpha,
+              st, buf, w, rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
     in front of each Gaussian is recovered by division, S accumulates the colour behind
     it.  The per-Gaussian sums over pixels are reassociated (vector reductions, one per
@@ -795,6 +804,9 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 m = max(m, st[B_L + np.uint64(128 * hh + 8 * r + l)])
             rowlast[16 * hh + r] = m
     for k in range(kmax, k0 - 1, -1):
+        flags = out_flags[k]
+        if flags == 0:  # composited nothing in this tile: zero gradient, no state change
+            continue
         g = ids[k]
         mx = pack[g, P_MX]
         my = pack[g, P_MY]
@@ -822,6 +834,8 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
         r0, r1, h0, h1 = _box(mx, my, pack[g, P_EX], pack[g, P_EY], x0, x1, y0, y1)
         hit = False
         for hh in range(h0 >> 3, h1 >> 3):
+            if (flags >> hh) & 1 == 0:
+                continue
             # trim the half rows where every pixel stopped before this Gaussian
             ra0 = r0 - y0
             ra1 = r1 - y0

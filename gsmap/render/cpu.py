@@ -42,7 +42,7 @@ class _Frame:
 
     __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm", "rank", "pack",
                  "tile_start", "ids", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha",
-                 "T", "accz", "last", "n_evals")
+                 "T", "accz", "last", "flags", "n_evals")
 
     @property
     def n_isect(self) -> int:
@@ -110,9 +110,10 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
     fr.T = np.empty((H, W), np.float32)
     fr.accz = np.empty((H, W), np.float32)
     fr.last = np.empty((H, W), np.int32)
+    fr.flags = np.zeros(fr.ids.shape[0], np.uint8)
     evals = np.zeros(fr.ntx * fr.nty, np.int64)
     K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
-                 fr.alpha, fr.T, fr.accz, fr.last, evals)
+                 fr.alpha, fr.T, fr.accz, fr.last, fr.flags, evals)
     fr.n_evals = int(evals.sum())
 
 
@@ -179,7 +180,7 @@ class _Composite(torch.autograd.Function):
         g_col = np.zeros((ctx.ncol, 3), np.float32)
         if n:
             K.raster_bwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, fr.bg, fr.T, fr.accz,
-                         fr.last, v_rgb, v_depth, v_alpha, fr.vis, fr.rank, fr.colors_per_visible,
+                         fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis, fr.rank, fr.colors_per_visible,
                          g_xy, g_abs, g_geom, g_col)
         target = ctx.target()
         if target is not None:
