@@ -6,7 +6,9 @@ Pipeline of one call (numba kernels, no torch math on the hot path):
   2. binning: one radix argsort of the visible depths, one gather of the visible
      Gaussians into depth-ordered 64-byte rows with their tile boxes (pack_sorted), one
      parallel stable scatter into per-tile lists, a balanced static tile schedule;
-  3. raster_fwd: rgb + z compositing per tile, writing rgb, expected depth and alpha;
+  3. raster_fwd: rgb + z compositing per tile, writing rgb, expected depth and alpha, and
+     for the backward the final transmittance, the last composited Gaussian per pixel
+     and which tile halves each intersection composited in;
   4. with gradients, two autograd nodes wrap the values computed above:
      _Project (means, quats, scales, opacities, T_cam_world) -> (means2d [1,N,2],
      geom [n,5]: conic, effective opacity and z per depth rank) and _Composite
@@ -42,7 +44,7 @@ class _Frame:
 
     __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm", "rank", "pack",
                  "tile_start", "ids", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha",
-                 "T", "accz", "last", "flags", "n_evals")
+                 "T", "accz", "last", "flags", "n_evals", "sched_bwd", "wstart_bwd")
 
     @property
     def n_isect(self) -> int:
@@ -115,6 +117,8 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
     K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
                  fr.alpha, fr.T, fr.accz, fr.last, fr.flags, evals)
     fr.n_evals = int(evals.sum())
+    # the backward's cost per tile follows the pairs the forward visited, not the list lengths
+    fr.sched_bwd, fr.wstart_bwd = K.make_schedule(evals, fr.wstart.shape[0] - 1)
 
 
 class _Project(torch.autograd.Function):
@@ -179,7 +183,7 @@ class _Composite(torch.autograd.Function):
         g_geom = np.zeros((N, 5), np.float32)
         g_col = np.zeros((ctx.ncol, 3), np.float32)
         if n:
-            K.raster_bwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, fr.bg, fr.T, fr.accz,
+            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, fr.bg, fr.T, fr.accz,
                          fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis, fr.rank, fr.colors_per_visible,
                          g_xy, g_abs, g_geom, g_col)
         target = ctx.target()
