@@ -146,7 +146,8 @@ BUILD_KILLS: list[tuple[str, Callable[[Seen], bool]]] = [
     ("writing node files", lambda s: s.writing("nodes/") or s.writing(".sky.") or "map.json" in s.files),
     ("map.json just written", lambda s: "map.json" in s.files),
     ("metrics.json just written", lambda s: "metrics.json" in s.files),
-    ("removing checkpoints", lambda s: "config.json" in s.files and "metrics.json" in s.files),
+    ("removing checkpoints", lambda s: "checkpoints/latest.json" in s.start and "checkpoints/latest.json" not in s.files
+     and "metrics.json" in s.files),
 ]
 
 BAKE_KILLS: list[tuple[str, Callable[[Seen], bool]]] = [
