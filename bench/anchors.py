@@ -18,7 +18,7 @@ time, one thread), anchors_per_s (render + features + files at KITTI's full
 1242x375), mb_per_km, machine (with the load average at start and end).
 
 Each synthetic map is evaluated on its drive's queries and, with
---extra-queries N, on N queries of the same scene (synthesized once with the
+--extra-queries N (default 120), on N queries of the same scene (synthesized once with the
 drive's own synth config; the first ones are the drive's queries).
 """
 from __future__ import annotations
@@ -365,7 +365,7 @@ def main() -> None:
     ap.add_argument("--anchor-preset", default="default")
     ap.add_argument("--set", action="append", default=[], help="AnchorConfig override key=value (JSON value)")
     ap.add_argument("--rerank-set", action="append", default=[], help="RerankConfig override key=value (JSON value)")
-    ap.add_argument("--extra-queries", type=int, default=60,
+    ap.add_argument("--extra-queries", type=int, default=120,
                     help="also evaluate retrieval on this many queries of each synthetic scene (synthesized once "
                          "into --work; 0 = only the drive's own queries)")
     ap.add_argument("--sizes", default="1000,10000,100000,1000000")

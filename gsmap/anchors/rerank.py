@@ -35,7 +35,7 @@ class RerankConfig:
     pool: int = 5                # candidates with most matches pooled into one PnP
     min_matches: int = 4         # a candidate needs this many matches to join the pool
     min_inliers: int = 10        # pooled PnP inliers needed to trust the coarse pose
-    ransac_px: float = 3.0
+    ransac_px: float = 5.0       # a coarse pose suffices; 3 px lost 2 of 120 highway queries (bench/anchors.py)
     ransac_trials: int = 1000
     max_pose_offset_m: float = 10.0   # a pose farther than this from every pooled anchor is not trusted
     max_heading_deg: float = 20.0     # anchors looking farther away than this are not ranked by the pose
