@@ -226,7 +226,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
     """VJP of the projection of the visible Gaussians vis [n] (ascending indices into the
     N inputs), float64 inside.  v_xy [N,2] is dL/dmeans2d, v_geom [N,5] dL/d(A, B, C,
     opacity, z).  Writes rows vis of g_means [N,3], g_quats [N,4], g_scales [N,3], g_opac
-    [N] (float32; the other rows are left alone) and per-chunk pose sums g_pose
+    [N] (float32; the other rows, and those with a zero v, are left alone) and per-chunk pose sums g_pose
     [NCH_POSE,12] (dL/dR row-major, then dL/dt; sum them)."""
     n = vis.shape[0]
     nch = NCH_POSE
@@ -242,6 +242,9 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
       scr = scratch[ch]
       for k in range(ch * n // nch, (ch + 1) * n // nch):
           i = vis[k]
+          if (v_xy[i, 0] == 0 and v_xy[i, 1] == 0 and v_geom[i, 0] == 0 and v_geom[i, 1] == 0
+                  and v_geom[i, 2] == 0 and v_geom[i, 3] == 0 and v_geom[i, 4] == 0):
+              continue  # occluded or composited nowhere: the VJP of a zero is zero
           mu0, mu1, mu2 = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
           x = Rcw[0, 0] * mu0 + Rcw[0, 1] * mu1 + Rcw[0, 2] * mu2 + tcw[0]
           y = Rcw[1, 0] * mu0 + Rcw[1, 1] * mu1 + Rcw[1, 2] * mu2 + tcw[1]
