@@ -70,18 +70,22 @@ def save_checkpoint(map_dir: Path, step: int, graph, opt, stats: dict, state: di
 
 def latest_checkpoint(map_dir: Path) -> Path | None:
     """State JSON of the checkpoint `latest.json` points at; if that one is not
-    whole (a build killed while removing its checkpoints at the end), the newest
-    whole one. None if there is none; then what is left of the folder (pieces
-    of an interrupted clean-up) is removed, as a fresh build would."""
+    whole, or there is no pointer (a build killed while writing its first
+    checkpoint, or while removing them at the end), the newest whole one (a state
+    JSON is written after its tensors, so both present means both complete). None
+    if there is none; then what is left of the folder is removed, as a fresh
+    build would."""
     d = Path(map_dir) / CKPT_DIR
-    p = d / "latest.json"
-    if not p.is_file():
+    if not d.is_dir():
         return None
-    try:
-        name = json.loads(p.read_text())["state"]
-    except (ValueError, KeyError, TypeError):
-        raise InputError("checkpoint pointer is corrupt", p) from None
-    for cand in [d / str(name)] + sorted(d.glob("step_*.json"), reverse=True):
+    p = d / "latest.json"
+    cands = []
+    if p.is_file():
+        try:
+            cands.append(d / str(json.loads(p.read_text())["state"]))
+        except (ValueError, KeyError, TypeError):
+            raise InputError("checkpoint pointer is corrupt", p) from None
+    for cand in cands + sorted(d.glob("step_*.json"), reverse=True):
         if cand.is_file() and cand.with_suffix(".safetensors").is_file():
             return cand
     import shutil

@@ -243,3 +243,28 @@ def test_killed_build_and_bake_resume_to_the_uninterrupted_result(town_map, tmp_
                       "run_seconds": [b["secs"], a["secs"]], "reference_s": [town_map.build_s, town_map.bake_s]}))
     assert kills >= 20, (b["missed"], a["missed"])
     assert b["stale_lock_resumes"] >= 1 and a["stale_lock_resumes"] >= 1   # a killed holder's lock was taken over
+
+
+def test_resume_after_a_kill_during_the_final_clean_up(town_map, tmp_path):
+    """The states a kill inside the last `rmtree(checkpoints)` can leave (the random kills above
+    hit this window only sometimes): resuming completes and leaves the uninterrupted file set."""
+    import shutil
+
+    ref = town_map.map_dir
+    want = file_set(ref) - {f for f in file_set(ref) if f.startswith("anchors/")}
+    states = {
+        "pointer to a removed state": {"latest.json": '{"step": 35, "state": "step_0000035.json"}'},
+        "state without its tensors, no pointer": {"step_0000035.json": "{}"},
+        "tensors without their state": {"step_0000035.safetensors": ""},
+    }
+    for what, files in states.items():
+        m = tmp_path / what.replace(" ", "_").replace(",", "")
+        shutil.copytree(ref, m, ignore=shutil.ignore_patterns("anchors"))
+        before = (m / "map.json").stat().st_mtime_ns
+        for name, text in files.items():
+            (m / "checkpoints").mkdir(exist_ok=True)
+            (m / "checkpoints" / name).write_text(text)
+        p = gsmap("build", town_map.drive, "-o", m, *BUILD_ARGS, "--resume", "--quiet")
+        assert p.returncode == 0, (what, p.stderr)
+        assert file_set(m) == want, what
+        assert (m / "map.json").stat().st_mtime_ns == before, what     # already complete: not rebuilt
