@@ -29,7 +29,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class RerankConfig:
-    shortlist: int = 20          # VLAD candidates verified (measured: 10 loses highway queries, 20 none)
+    shortlist: int = 20          # VLAD candidates verified (10 lost a highway query of the drives' own 8)
     max_keypoints: int = 512     # strongest keypoints per image used for matching (cost ~ shortlist x this^2)
     ratio: float = 0.8           # Lowe's ratio test
     pool: int = 5                # candidates with most matches pooled into one PnP
