@@ -716,8 +716,8 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
         st = np.empty(NPB * TS * TS, np.float32)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth,
-                      v_alpha, st, buf, w, rowlast)
+            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
+                      v_depth, v_alpha, st, buf, w, rowlast)
     for k in prange(n):
         j = rank[k]
         for c in range(1, nw):  # sum the workers' partial sums into buf[0]

@@ -183,8 +183,8 @@ class _Composite(torch.autograd.Function):
         g_geom = np.zeros((N, 5), np.float32)
         g_col = np.zeros((ctx.ncol, 3), np.float32)
         if n:
-            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, fr.bg, fr.T, fr.accz,
-                         fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis, fr.rank, fr.colors_per_visible,
+            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, fr.bg, fr.T,
+                         fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis, fr.rank, fr.colors_per_visible,
                          g_xy, g_abs, g_geom, g_col)
         target = ctx.target()
         if target is not None:
