@@ -11,6 +11,7 @@ class LocateConfig(Config):
     features: str = "sift+nn"          # pipeline from gsmap.features (extractor+matcher)
     max_keypoints: int = 4096
     topk: int = 5                      # retrieved anchors verified by matching + PnP
+    rerank: bool = True                # VLAD shortlist re-ranked by geometric verification (gsmap.anchors.rerank)
     early_accept_inliers: int = 150    # stop verifying candidates once one has this many inliers
     max_iters: int = 10                # render-and-refine iterations (paper: at most 10)
     tol_cm: float = 1.0                # stop when the pose moves by at most this ...

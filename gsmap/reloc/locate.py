@@ -236,7 +236,11 @@ class LocateSession:
         t0 = time.perf_counter()
         ex = self.extractor.name if self.extractor.name in self.library.extractors else None
         gd = self.library.global_descriptor(fq, extractor=ex)
-        cands = self.library.retrieve(gd, cfg.topk, prior_xyz=prior_xyz, radius=prior_radius, extractor=ex)
+        # Re-ranking by geometric verification needs the anchors' cached features of
+        # this extractor (gsmap.anchors.rerank); without them, the VLAD order.
+        rerank = cfg.rerank and ex is not None
+        cands = self.library.retrieve(gd, cfg.topk, prior_xyz=prior_xyz, radius=prior_radius, extractor=ex,
+                                      query_features=fq if rerank else None, K=K if rerank else None)
         timer.add("retrieval", t0)
         if not cands:
             return self._finish(result, timer, t_start, reason="no anchor within the prior radius")

@@ -36,15 +36,20 @@ class ScriptedSession(LocateSession):
         self.config = config or LocateConfig()
         self.script = list(script)
         self.renders = 0
+        self.retrieve_calls = []
         kp = np.random.default_rng(0).uniform([0, 0], [W, H], size=(500, 2)).astype(np.float32)
         feats = SimpleNamespace(keypoints=kp)
         self.extractor = SimpleNamespace(name="fake", extract=lambda img: feats)
         anchor = SimpleNamespace(name="a0", K=K, T_world_cam=np.eye(4))
         self.library = SimpleNamespace(
             anchors=[anchor], extractors=["fake"], global_descriptor=lambda f, extractor=None: np.zeros(4),
-            retrieve=lambda gd, k, prior_xyz=None, radius=None, extractor=None: [(0, 0.9)],
+            retrieve=self._retrieve,
             features=lambda ex, name: feats, depth=lambda name: np.ones((H, W), np.float32))
         self.K_map, self.size_map = K, (W, H)
+
+    def _retrieve(self, gd, k, prior_xyz=None, radius=None, extractor=None, *, query_features=None, K=None):
+        self.retrieve_calls.append({"query_features": query_features, "K": K})
+        return [(0, 0.9)]
 
     def _solve(self, *args, **kwargs):
         return self.script.pop(0)
@@ -109,3 +114,11 @@ def test_weak_evidence_is_reported_as_failed(est, why):
 def test_no_anchor_pose_says_why():
     _, res = run([_Estimate(None, matches=3, reason="only 3 matches")])
     assert res["status"] == "failed" and "only 3 matches" in res["reason"]
+
+
+def test_retrieval_is_reranked_with_the_query_features_unless_turned_off():
+    s, res = run([good(0.0), good(0.0)])
+    call = s.retrieve_calls[0]
+    assert call["query_features"] is not None and call["K"] is not None
+    s, res = run([good(0.0), good(0.0)], rerank=False)
+    assert s.retrieve_calls[0] == {"query_features": None, "K": None}
