@@ -711,8 +711,9 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
     alone."""
     nw = wstart.shape[0] - 1
     n = pack.shape[0]
-    buf = np.zeros((nw, n, NG), np.float32)
+    buf = np.empty((nw, n, NG), np.float32)
     for w in prange(nw):
+        buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
         st = np.empty(NPB * TS * TS, np.float32)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
