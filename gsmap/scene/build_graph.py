@@ -158,7 +158,24 @@ def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init
                              "pass a point cloud with --init-points (e.g. from `gsmap triangulate`)")
         pts = fn(drive, frame_ids, init_s, boxes, images, sky, scans=scans) if mode == "lidar" else \
             fn(drive, frame_ids, init_s, boxes, images, sky)
+    if not drive.has_lidar and init_s.n_ground > 0:
+        pts = with_ground_prior(drive, frame_ids, init_s, pts, images, sky)
     return add_extra_points(drive, frame_ids, init_s, pts, images, sky)
+
+
+def with_ground_prior(drive: Drive, frame_ids: list[int], init_s: InitSettings, pts: InitPoints,
+                      images: dict[int, np.ndarray], sky: dict[int, np.ndarray] | None) -> InitPoints:
+    """pts plus road-plane points (gsmap.scene.ground_prior), coloured from the images;
+    those no camera sees unoccluded, or that land on sky pixels, are dropped."""
+    from gsmap.scene.ground_prior import ground_prior_points
+
+    g = ground_prior_points(drive, frame_ids, pts.xyz, init_s.n_ground, init_s.seed)
+    if not len(g):
+        return pts
+    rgb, seen, on_sky = colour_points(drive, frame_ids, g, images, sky, occlusion=True,
+                                      zbuf_points=np.concatenate([pts.xyz, g]))
+    keep = seen & ~on_sky
+    return InitPoints(np.concatenate([pts.xyz, g[keep]]), np.concatenate([pts.rgb, rgb[keep]]), pts.source)
 
 
 def init_graph(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: InitSettings,
