@@ -7,7 +7,7 @@ import pytest
 
 from gsmap.config import resolve
 
-HELD_OUT = 3   # frame left out of the mapping set, localized in the tests
+from sfm_fixtures import HELD_OUT
 
 
 @pytest.fixture(scope="session")

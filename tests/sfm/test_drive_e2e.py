@@ -14,7 +14,7 @@ from gsmap.io.exr import read_depth_exr
 from gsmap.sfm import SfmSession, TriangulateConfig, load_point_map, load_points, triangulate_drive
 from gsmap.sfm.pairs import read_pairs
 
-from conftest import HELD_OUT
+from sfm_fixtures import HELD_OUT
 
 
 def test_model_matches_the_drive(tiny_drive, tiny_points):

@@ -11,6 +11,7 @@ import numpy as np
 from gsmap.io.exr import write_depth_exr
 from gsmap.io.images import write_mask, write_rgb
 from gsmap.kitti.drive import Drive, Frame, Instance
+from gsmap.train import PRESETS
 
 R_WORLD_OBJ = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=np.float64)  # box x fwd, y left, z up in a y-down world
 CAR_SIZE = (4.0, 1.8, 1.5)
@@ -96,3 +97,14 @@ def make_tiny_drive(root: Path, n_frames: int = 8, W: int = 80, H: int = 32, car
         frames.append(Frame(f, name, 0.1 * f, img_p, T, lid_p, T.copy(), sky_p, dyn_p))
     inst = [Instance(1, "Car", CAR_SIZE, {f: car_pose(f) for f in range(n_frames)})] if car else []
     return Drive(root, "raw", K, W, H, frames, inst, gnss_origin=(49.0, 8.4, 110.0), gt_dir=root / "gt")
+
+
+# The tiny build settings shared by the build tests (imported by name: a module
+# called conftest would collide with the other test folders' conftest modules).
+TINY = dict(iters=40, holdout=4, scale=1.0, res_schedule=((0.0, 2), (0.5, 1)), densify_start=10, densify_every=10,
+            checkpoint_every=20, n_near=300, n_far=200, sky_resolution=8, previews=1, max_init_points=3000,
+            sh_increase_every=10)
+
+
+def tiny_config(**kw):
+    return PRESETS["fast"].replace(**{**TINY, **kw})

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import tiny_config
+from build_fixtures import tiny_config
 
 from gsmap.errors import InputError, LockedError
 from gsmap.io.map_store import load_map
