@@ -158,18 +158,27 @@ def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init
                              "pass a point cloud with --init-points (e.g. from `gsmap triangulate`)")
         pts = fn(drive, frame_ids, init_s, boxes, images, sky, scans=scans) if mode == "lidar" else \
             fn(drive, frame_ids, init_s, boxes, images, sky)
+    planes = {}
     if not drive.has_lidar and init_s.n_ground > 0:
-        pts = with_ground_prior(drive, frame_ids, init_s, pts, images, sky)
+        from gsmap.scene.ground_prior import fit_camera_planes
+
+        planes = fit_camera_planes(drive, frame_ids, pts.xyz, init_s.seed)
+        pts = with_ground_prior(drive, planes, frame_ids, init_s, pts, images, sky)
+    if planes:
+        from gsmap.scene.ground_prior import over_the_road
+
+        return add_extra_points(drive, frame_ids, init_s, pts, images, sky,
+                                empty_space=lambda xyz: over_the_road(drive, planes, xyz))
     return add_extra_points(drive, frame_ids, init_s, pts, images, sky)
 
 
-def with_ground_prior(drive: Drive, frame_ids: list[int], init_s: InitSettings, pts: InitPoints,
+def with_ground_prior(drive: Drive, planes: dict, frame_ids: list[int], init_s: InitSettings, pts: InitPoints,
                       images: dict[int, np.ndarray], sky: dict[int, np.ndarray] | None) -> InitPoints:
     """pts plus road-plane points (gsmap.scene.ground_prior), coloured from the images;
     those no camera sees unoccluded, or that land on sky pixels, are dropped."""
     from gsmap.scene.ground_prior import ground_prior_points
 
-    g = ground_prior_points(drive, frame_ids, pts.xyz, init_s.n_ground, init_s.seed)
+    g = ground_prior_points(drive, planes, init_s.n_ground, init_s.seed)
     if not len(g):
         return pts
     rgb, seen, on_sky = colour_points(drive, frame_ids, g, images, sky, occlusion=True,
@@ -225,9 +234,15 @@ def init_graph(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: Ini
             dyn.append(RigidNode(f"rigid_{label}_{inst.id}", gs, fr, T, vis, inst.size, inst.id, inst.label))
     sky_rgb = (0.6, 0.7, 0.85)
     if sky:
-        vals = [images[i][sky[i]] for i in frame_ids if i in sky and sky[i].any()]
-        if vals:
-            sky_rgb = tuple(float(x) for x in np.concatenate(vals).mean(0))
+        # A running sum, not a list of every frame's sky pixels: images / sky may be
+        # lazy mappings (gsmap.train.frame_store) over more frames than fit in memory.
+        total, count = np.zeros(3), 0
+        for i in (i for i in frame_ids if i in sky):
+            m = sky[i]
+            total += images[i][m].sum(0, dtype=np.float64)
+            count += int(m.sum())
+        if count:
+            sky_rgb = tuple(float(x) for x in total / count)
     skynode = SkyNode.uniform(s.sky_resolution, sky_rgb)
     log.info("initial graph: %d background Gaussians (%s), %d dynamic nodes", len(bg.gaussians), bgp.source, len(dyn))
     graph = SceneGraph(bg, dyn, skynode)

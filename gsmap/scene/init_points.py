@@ -189,10 +189,12 @@ def lidar_points(drive: Drive, frame_ids: list[int], settings: InitSettings, box
 
 
 def add_extra_points(drive: Drive, frame_ids: list[int], settings: InitSettings, base: InitPoints,
-                     images: dict[int, np.ndarray], sky: dict[int, np.ndarray] | None = None) -> InitPoints:
+                     images: dict[int, np.ndarray], sky: dict[int, np.ndarray] | None = None,
+                     empty_space: Callable[[np.ndarray], np.ndarray] | None = None) -> InitPoints:
     """Random points near the trajectory (in front of random cameras, up to 60 m)
     and on a far shell, kept only where a training camera sees them and (if a
-    sky mask exists) not on sky pixels, which the sky node owns."""
+    sky mask exists) not on sky pixels, which the sky node owns; `empty_space`
+    (points [N,3] -> [N] bool) marks space known to be free, left out."""
     rng = np.random.default_rng(settings.seed + 1)
     centres = np.array([drive.frames[i].T_world_cam[:3, 3] for i in frame_ids])
     parts = [base.xyz]
@@ -211,6 +213,8 @@ def add_extra_points(drive: Drive, frame_ids: list[int], settings: InitSettings,
         far = centres.mean(0) + d * settings.far_radius * rng.uniform(0.8, 1.2, (len(d), 1))
         parts.append(far)
     extra = np.concatenate(parts[1:]) if len(parts) > 1 else np.zeros((0, 3))
+    if len(extra) and empty_space is not None:
+        extra = extra[~empty_space(extra)]
     if len(extra):
         rgb, seen, on_sky = colour_points(drive, frame_ids, extra, images, sky, occlusion=True, zbuf_points=base.xyz)
         keep = seen & ~on_sky
