@@ -80,6 +80,9 @@ class BuildConfig(Config):
     checkpoint_every: int = 500
     previews: int = 4
     explode_factor: float = 20.0              # loss above this x its running mean = divergence
+    # decoded frames kept in memory (LRU); more are decoded again when needed. ~2.5 MB
+    # each for KITTI at scale 0.5: a 96-frame drive stays fully cached (~240 MB).
+    frame_cache: int = 96
 
 
 # Sized on the 2-core dev box (synthetic town, 60 frames, scale 0.5): 1500 steps of

@@ -1,5 +1,6 @@
-"""Training data prepared once: per frame and per resolution level the image,
-sky/dynamic masks, LiDAR depth map (scan projected with a z-buffer), scaled K."""
+"""Training data of one frame: per resolution level the image, sky/dynamic masks,
+LiDAR depth map (scan projected with a z-buffer), scaled K. The build reads
+frames through gsmap.train.frame_store (decoded on demand, a bounded number kept)."""
 from __future__ import annotations
 
 import logging
@@ -95,44 +96,76 @@ def _resize(a: np.ndarray, W: int, H: int, nearest: bool = False) -> np.ndarray:
     return cv2.resize(a, (W, H), interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
 
 
-def prepare_frames(drive: Drive, frame_ids: list[int], scale: float, downscales: list[int],
-                   with_gt: bool = False) -> dict[int, FrameData]:
-    """Load and resize everything once (images, masks, LiDAR depth, GT depth)."""
-    from gsmap.progress import bar
+def level_size(drive: Drive, scale: float, downscale: int) -> tuple[int, int, np.ndarray]:
+    """(W, H, K [3,3]) of a resolution level: the drive's camera at scale / downscale."""
+    s = scale / downscale
+    W, H = max(1, int(round(drive.width * s))), max(1, int(round(drive.height * s)))
+    return W, H, scale_K(drive.K, W / drive.width)
 
-    out: dict[int, FrameData] = {}
-    for fi in bar(frame_ids, desc="loading frames"):
-        f = drive.frames[fi]
-        img = drive.load_image(f)
-        if img.shape[0] != drive.height or img.shape[1] != drive.width:
-            raise InputError(f"image is {img.shape[1]}x{img.shape[0]}, the drive's camera is {drive.width}x{drive.height}",
-                             f.image_path)
-        sky = read_mask(f.sky_mask_path) if f.sky_mask_path is not None and f.sky_mask_path.is_file() else None
-        dyn = read_mask(f.dynamic_mask_path) if f.dynamic_mask_path is not None and f.dynamic_mask_path.is_file() else None
-        pts = None
-        if f.lidar_path is not None and f.T_world_lidar is not None:
-            p = drive.load_lidar(f)[:, :3].astype(np.float64)
-            pts = p @ f.T_world_lidar[:3, :3].T + f.T_world_lidar[:3, 3]
-        Tcw = invert_T(f.T_world_cam)
-        fd = FrameData(fi, np.asarray(f.T_world_cam, dtype=np.float64))
-        for d in downscales:
-            s = scale / d
-            W, H = max(1, int(round(drive.width * s))), max(1, int(round(drive.height * s)))
-            K = scale_K(drive.K, W / drive.width)
-            rgb = _resize(img, W, H)
-            fd.levels[d] = LevelData(
-                torch.as_tensor(K, dtype=torch.float32), W, H, torch.from_numpy(np.ascontiguousarray(rgb)).float(),
-                torch.from_numpy(lidar_depth_map(pts, K, Tcw, W, H)) if pts is not None else None,
-                torch.from_numpy(_resize(sky.astype(np.uint8), W, H, True) > 0) if sky is not None else None,
-                torch.from_numpy(_resize(dyn.astype(np.uint8), W, H, True) > 0) if dyn is not None else None,
-            )
-        if with_gt and drive.gt_dir is not None:
-            p = drive.gt_dir / "depth" / f"{f.name}.exr"
-            if p.is_file():
-                from gsmap.io.exr import read_depth_exr
 
-                g = read_depth_exr(p)
-                L = fd.levels[1]
-                fd.gt_depth = torch.from_numpy(_resize(g, L.width, L.height, True).astype(np.float32))
-        out[fi] = fd
-    return out
+def level_rgb(img: np.ndarray, W: int, H: int) -> np.ndarray:
+    """[H,W,3] float32 C-contiguous: the decoded image at a level's size."""
+    return np.ascontiguousarray(_resize(img, W, H), dtype=np.float32)
+
+
+def level_mask(mask: np.ndarray, W: int, H: int) -> np.ndarray:
+    """[H,W] bool: a mask at a level's size (nearest, so it stays a mask)."""
+    return _resize(mask.astype(np.uint8), W, H, True) > 0
+
+
+def optional_mask(path) -> np.ndarray | None:
+    return read_mask(path) if path is not None and path.is_file() else None
+
+
+def check_image_size(drive: Drive, fi: int, size: tuple[int, int]) -> None:
+    """Refuse a frame whose (width, height) is not the drive camera's."""
+    if size != (drive.width, drive.height):
+        raise InputError(f"image is {size[0]}x{size[1]}, the drive's camera is {drive.width}x{drive.height}",
+                         drive.frames[fi].image_path)
+
+
+def check_image_sizes(drive: Drive, frame_ids: list[int]) -> None:
+    """The size check of every frame from the image headers (nothing decoded), so a
+    wrong frame stops the build before training, not when its turn comes."""
+    from gsmap.io.images import image_size
+
+    for fi in frame_ids:
+        check_image_size(drive, fi, image_size(drive.frames[fi].image_path))
+
+
+def load_image(drive: Drive, fi: int) -> np.ndarray:
+    """[H,W,3] float32 full-resolution image of frame fi, size checked."""
+    img = drive.load_image(drive.frames[fi])
+    check_image_size(drive, fi, (img.shape[1], img.shape[0]))
+    return img
+
+
+def load_frame(drive: Drive, fi: int, scale: float, downscales: list[int], with_gt: bool = False) -> FrameData:
+    """Frame fi decoded and resized for every level (image, masks, LiDAR depth, GT depth)."""
+    f = drive.frames[fi]
+    img = load_image(drive, fi)
+    sky = optional_mask(f.sky_mask_path)
+    dyn = optional_mask(f.dynamic_mask_path)
+    pts = None
+    if f.lidar_path is not None and f.T_world_lidar is not None:
+        p = drive.load_lidar(f)[:, :3].astype(np.float64)
+        pts = p @ f.T_world_lidar[:3, :3].T + f.T_world_lidar[:3, 3]
+    Tcw = invert_T(f.T_world_cam)
+    fd = FrameData(fi, np.asarray(f.T_world_cam, dtype=np.float64))
+    for d in downscales:
+        W, H, K = level_size(drive, scale, d)
+        fd.levels[d] = LevelData(
+            torch.as_tensor(K, dtype=torch.float32), W, H, torch.from_numpy(level_rgb(img, W, H)),
+            torch.from_numpy(lidar_depth_map(pts, K, Tcw, W, H)) if pts is not None else None,
+            torch.from_numpy(level_mask(sky, W, H)) if sky is not None else None,
+            torch.from_numpy(level_mask(dyn, W, H)) if dyn is not None else None,
+        )
+    if with_gt and drive.gt_dir is not None:
+        p = drive.gt_dir / "depth" / f"{f.name}.exr"
+        if p.is_file():
+            from gsmap.io.exr import read_depth_exr
+
+            g = read_depth_exr(p)
+            L = fd.levels[1]
+            fd.gt_depth = torch.from_numpy(_resize(g, L.width, L.height, True).astype(np.float32))
+    return fd

@@ -1,10 +1,11 @@
 """`gsmap build`: a drive -> a trained scene graph in the map store (design §6).
 
-Steps: lock MAP, split frames (held-out every N-th), prepare images / masks /
-LiDAR depth once, initialise the graph (or resume from the last checkpoint),
-optimise Eq. 5 with per-parameter Adam, coarse-to-fine resolution, progressive
-SH and per-node densification, evaluate on held-out frames, write the map,
-previews, metrics.json and the resolved config.
+Steps: lock MAP, split frames (held-out every N-th), open the frames (images /
+masks / LiDAR depth decoded on demand, at most cfg.frame_cache kept), initialise
+the graph (or resume from the last checkpoint), optimise Eq. 5 with per-parameter
+Adam, coarse-to-fine resolution, progressive SH and per-node densification,
+evaluate on held-out frames, write the map, previews, metrics.json and the
+resolved config.
 
 Determinism (so --resume ends where an uninterrupted build would): the frame
 order of every epoch and the random draws of every densification round are
@@ -34,7 +35,7 @@ from gsmap.train.optim import NamedAdam, exp_decay
 log = logging.getLogger("gsmap.train")
 
 # Config keys that may change between a build and its --resume.
-RESUMABLE_KEYS = {"eval_every", "checkpoint_every", "previews", "device"}
+RESUMABLE_KEYS = {"eval_every", "checkpoint_every", "previews", "device", "frame_cache"}
 
 
 class TrainingDiverged(GsmapError):
@@ -154,7 +155,8 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
     from gsmap.progress import bar
     from gsmap.scene.build_graph import GraphSettings, init_graph
     from gsmap.train import checkpoint as ck
-    from gsmap.train.data import prepare_frames, split_frames
+    from gsmap.train.data import split_frames
+    from gsmap.train.frame_store import frame_store, level1_images, level1_skies
     from gsmap.train.evaluate import evaluate
     from gsmap.train.image_metrics import psnr
     from gsmap.train.previews import write_previews
@@ -204,7 +206,8 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
     scale = train_scale(cfg, drive.width)
     if not 0 < scale <= 4:
         raise InputError(f"--scale must be in (0, 4], got {scale:g}")
-    frames = prepare_frames(drive, sorted(set(train_ids) | set(eval_ids)), scale, downscales, with_gt=True)
+    frames = frame_store(drive, sorted(set(train_ids) | set(eval_ids)), scale, downscales, with_gt=True,
+                         capacity=cfg.frame_cache)
     extent = scene_extent([drive.frames[i].T_world_cam for i in train_ids])
 
     if doc is not None:
@@ -215,8 +218,10 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
         elapsed0 = float(doc.get("elapsed_s", 0.0))
     else:
         torch.manual_seed(cfg.seed)
-        images = {i: frames[i].levels[1].rgb.numpy() for i in train_ids}
-        sky = {i: frames[i].levels[1].sky.numpy() for i in train_ids if frames[i].levels[1].sky is not None}
+        # Lazy too (the same arrays as frames[i].levels[1]): colouring the points goes
+        # through every training frame, several times.
+        images = level1_images(drive, train_ids, scale, cfg.frame_cache)
+        sky = level1_skies(drive, train_ids, scale, cfg.frame_cache)
         # Initialisation works at the training resolution: scale K / size in a view of the drive.
         from dataclasses import replace as dc_replace
 
@@ -228,6 +233,7 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
         ins = InitSettings(voxel=cfg.voxel, max_points=cfg.max_init_points, n_near=cfg.n_near, n_far=cfg.n_far,
                            seed=cfg.seed)
         graph = init_graph(drive_s, train_ids, gs, ins, images, sky or None, extent)
+        del images, sky                  # their cached frames are not needed for training
         start, history, elapsed0 = 0, [], 0.0
 
     opt = make_optimizer(graph, cfg, extent)

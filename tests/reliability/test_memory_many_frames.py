@@ -1,6 +1,6 @@
 """Memory with many frames (issue 8): reading a drive loads no image or scan, and
-the build's data loading holds at most one decoded full-resolution frame at a
-time (what it keeps is the training-resolution copy, measured here)."""
+the build streams its frames: decoded on demand, at most the frame cache's
+capacity held (gsmap.train.frame_store), during training and initialisation."""
 from __future__ import annotations
 
 import gc
@@ -60,36 +60,87 @@ def test_read_drive_decodes_nothing_and_grows_with_metadata_only(tmp_path, monke
     assert img.shape == (d_many.height, d_many.width, 3) and len(decoded) == 1
 
 
-def test_build_data_holds_one_decoded_frame_at_a_time(tmp_path, monkeypatch):
-    from gsmap.kitti import read_drive
-    from gsmap.kitti.drive import Drive
-    from gsmap.train.data import prepare_frames
-
-    drive = read_drive(kitti_writer.make_raw_drive(tmp_path / "d", n=60).drive)
+def _track_alive(monkeypatch, module, name: str) -> dict:
+    """Wrap module.name (a loader) so every value it returns is tracked by weak
+    reference; the returned dict's "max" is the most of them ever alive at once."""
     alive: list[weakref.ref] = []
-    max_alive = {"image": 0, "lidar": 0}
+    seen = {"max": 0, "loads": 0}
+    fn = getattr(module, name)
 
-    def tracked(kind, fn):
-        def load(self, f):
-            a = fn(self, f)
-            alive.append((kind, weakref.ref(a)))
-            n = sum(1 for k, r in alive if k == kind and r() is not None)
-            max_alive[kind] = max(max_alive[kind], n)
-            return a
-        return load
+    def load(*a, **k):
+        v = fn(*a, **k)
+        alive.append(weakref.ref(v))
+        seen["loads"] += 1
+        seen["max"] = max(seen["max"], sum(1 for r in alive if r() is not None))
+        return v
 
-    monkeypatch.setattr(Drive, "load_image", tracked("image", Drive.load_image))
-    monkeypatch.setattr(Drive, "load_lidar", tracked("lidar", Drive.load_lidar))
-    frames = prepare_frames(drive, list(range(60)), 0.5, [1, 2])
-    assert len(frames) == 60
-    # Decoded full-resolution images and scans are dropped frame by frame (the one being
-    # loaded and at most the previous one are alive), never all 60 at once.
-    assert max_alive["image"] <= 2 and max_alive["lidar"] <= 2, max_alive
-    raw = drive.width * drive.height * 3 * 4
-    kept = [sum(t.numel() * t.element_size() for L in fd.levels.values()
-                for t in (L.rgb, L.lidar, L.sky, L.dynamic) if t is not None) for fd in frames.values()]
-    # What stays is the training-resolution copy: at scale 0.5 with a half-size level,
-    # about (1/4 + 1/16) of the RGB plus the LiDAR depth at those sizes (4/3 of the RGB's share).
-    ratio = float(np.mean(kept)) / raw
-    print(f"kept per frame: {np.mean(kept):.0f} B = {ratio:.3f} x the decoded frame ({raw} B)")
-    assert ratio < 0.5, ratio
+    monkeypatch.setattr(module, name, load)
+    return seen
+
+
+def _stream(frames, order) -> int:
+    """Read frames[i] for i in order as the training loop does (one held at a
+    time); the tracemalloc peak in bytes."""
+    tracemalloc.start()
+    for fi in order:
+        fd = frames[fi]
+        assert fd.index == fi
+    del fd
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak
+
+
+def test_build_frames_are_streamed_and_at_most_the_cache_capacity_is_held(tmp_path, monkeypatch):
+    import gsmap.train.frame_store as fs
+    from gsmap.kitti import read_drive
+
+    n, cap = 60, 4
+    drive = read_drive(kitti_writer.make_raw_drive(tmp_path / "d", n=n).drive)
+    frame_bytes = _frame_bytes(fs.load_frame(drive, 0, 0.5, [1, 2]))
+    tracked = _track_alive(monkeypatch, fs, "load_frame")
+
+    def stream(m: int, capacity: int) -> tuple[int, int, int]:
+        """(peak bytes, most frames alive, decodes) over two epochs of the first m frames."""
+        gc.collect()
+        tracked.update(max=0, loads=0)
+        frames = fs.frame_store(drive, list(range(m)), 0.5, [1, 2], capacity=capacity)
+        assert tracked["loads"] == 0                   # opening decodes nothing (sizes come from headers)
+        order = [int(i) for e in range(2) for i in np.random.default_rng(e).permutation(m)]
+        return _stream(frames, order), tracked["max"], tracked["loads"]
+
+    p_half, alive_half, _ = stream(n // 2, cap)
+    p_bounded, alive_bounded, loads_bounded = stream(n, cap)
+    p_all, alive_all, loads_all = stream(n, n)
+    print(f"{frame_bytes} B of tensors per cached frame; two epochs with a cache of {cap}: peak {p_half} B over "
+          f"{n // 2} frames, {p_bounded} B over {n} ({alive_bounded} alive at most, {loads_bounded} decodes); "
+          f"{p_all} B with all {n} cached")
+    # Bounded: the cache plus the frame being decoded, whatever the drive's length...
+    assert alive_half <= cap + 1 and alive_bounded <= cap + 1, (alive_half, alive_bounded)
+    assert loads_bounded > n                                   # (evicted frames are decoded again)
+    assert p_bounded < 1.25 * p_half, (p_half, p_bounded)      # twice the frames, the same peak
+    # ...while a cache of n keeps every frame, each decoded once: n times a frame's tensors.
+    assert alive_all == n and loads_all == n
+    assert p_all > n * frame_bytes and p_bounded < 0.25 * p_all, (p_bounded, p_all)
+
+
+def test_initialisation_reads_images_through_a_bounded_cache(tmp_path, monkeypatch):
+    import gsmap.train.frame_store as fs
+    from gsmap.kitti import read_drive
+    from gsmap.scene.init_points import colour_points
+
+    n, cap = 30, 4
+    drive = read_drive(kitti_writer.make_raw_drive(tmp_path / "d", n=n).drive)
+    tracked = _track_alive(monkeypatch, fs, "level_rgb")
+    images = fs.level1_images(drive, list(range(n)), 1.0, capacity=cap)
+    # A point 10 m ahead of every camera: each frame sees the later frames' points nearer
+    # than the frames before it did, so colour_points reads every image.
+    xyz = np.array([f.T_world_cam[:3, 3] + 10 * f.T_world_cam[:3, 2] for f in drive.frames])
+    rgb, seen, _ = colour_points(drive, list(range(n)), xyz, images, occlusion=False)
+    assert seen.all() and tracked["loads"] >= n - 1
+    assert tracked["max"] <= cap + 1, tracked
+
+
+def _frame_bytes(fd) -> int:
+    return sum(t.numel() * t.element_size() for L in fd.levels.values()
+               for t in (L.rgb, L.lidar, L.sky, L.dynamic) if t is not None)
