@@ -30,7 +30,7 @@ class BuildConfig(Config):
     scale: float | None = None                # image scale of training/evaluation; None = auto (see train_scale)
     device: str = "cpu"                       # cpu | cuda (cuda = gsplat backend)
     seed: int = 0
-    iters: int = 900
+    iters: int = 800
     # coarse to fine: (fraction of iterations, downscale) steps
     res_schedule: tuple = ((0.0, 4), (0.15, 2), (0.4, 1))
     # loss weights (see module docstring)
@@ -85,9 +85,10 @@ class BuildConfig(Config):
     frame_cache: int = 96
 
 
-# Sized on the 2-core dev box (synthetic town, 60 frames, scale 0.5): 1500 steps of
-# `fast` gave held-out PSNR 31.8 dB / SSIM 0.94 in 600 s of CPU time (30.9 dB at
-# step 1000), so `fast` stops at 900 steps to fit 5 minutes on two free cores.
+# Sized on the 2-core dev box (synthetic town, 60 frames, scale 0.5): 900 steps of
+# `fast` took 408 CPU-seconds for 27.6 dB held out (1500 steps: 31.8 dB), so `fast`
+# stops at 800 steps to fit 5 minutes of wall time with a margin; `default` runs
+# 3000 steps (about 4x the work) to stay well inside its 30 minutes.
 def train_scale(cfg: "BuildConfig", width: int) -> float:
     """The image scale a build trains at: `cfg.scale`, or automatically full
     resolution for images up to 700 px wide and half for wider ones (KITTI's
@@ -99,9 +100,9 @@ def train_scale(cfg: "BuildConfig", width: int) -> float:
 
 PRESETS: dict[str, BuildConfig] = {
     "fast": BuildConfig(),
-    "default": BuildConfig(iters=4000, res_schedule=((0.0, 4), (0.1, 2), (0.3, 1)), densify_start=300,
+    "default": BuildConfig(iters=3000, res_schedule=((0.0, 4), (0.1, 2), (0.3, 1)), densify_start=300,
                            densify_every=150, max_gaussians=200_000, reset_every=0, voxel=0.12,
-                           max_init_points=130_000, eval_every=2000, checkpoint_every=1000),
+                           max_init_points=130_000, eval_every=1000, checkpoint_every=1000),
     "quality": BuildConfig(iters=20000, res_schedule=((0.0, 2), (0.1, 1)), densify_start=500, densify_every=100,
                            max_gaussians=400_000, reset_every=3000, voxel=0.08, max_init_points=250_000,
                            eval_every=5000, checkpoint_every=2000, scale=1.0),
