@@ -230,6 +230,10 @@ def main() -> None:
     sets = [s.strip() for s in args.sets.split(",") if s.strip()]
     result: dict = {"features": args.features, "build": {"preset": "fast", "iters": args.iters},
                     "sets": {}}
+    if args.out.is_file():
+        # A run over some sets keeps the others' rows (each set says when it ran).
+        old = json.loads(args.out.read_text())
+        result["sets"] = {k: v for k, v in old.get("sets", {}).items() if k not in sets}
     t_all = time.perf_counter()
     for name in sets:
         work = args.work / name
@@ -278,6 +282,8 @@ def main() -> None:
                 result["sets"][name]["ground_truth"] = "synthetic (exact)"
             else:
                 result["sets"][name] = {"status": "skipped", "why": "unknown set"}
+            result["sets"][name]["ran"] = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                                           "load_avg": os.getloadavg()[0]}
         except Exception as e:
             traceback.print_exc(file=sys.stderr)
             result["sets"][name] = {"status": "error", "why": f"{type(e).__name__}: {e}"[:300]}
