@@ -52,16 +52,18 @@ def table(d: dict) -> str:
     return "\n".join(out)
 
 
+def write_block(start: str, end: str, block_text: str, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
+    """Replace what lies between the markers start and end in doc (both kept)."""
+    text = doc.read_text()
+    if start not in text or end not in text:
+        raise SystemExit(f"{doc}: markers {start} / {end} not found")
+    block = f"{start}\n{block_text}\n{end}"
+    doc.write_text(text[: text.index(start)] + block + text[text.index(end) + len(end):])
+
+
 def main() -> None:
     src = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "bench" / "results" / "locate.json"
-    doc = ROOT / "docs" / "benchmarks.md"
-    text = doc.read_text()
-    block = f"{START}\n{table(json.loads(src.read_text()))}\n{END}"
-    if START in text:
-        text = text[: text.index(START)] + block + text[text.index(END) + len(END):]
-    else:
-        text = text.replace("LOCATE_TABLE", block)
-    doc.write_text(text)
+    write_block(START, END, table(json.loads(src.read_text())))
 
 
 if __name__ == "__main__":
