@@ -3,6 +3,7 @@ points each node starts from, and the sky."""
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,7 +76,7 @@ def box_visible(drive: Drive, inst: Instance, frame: int) -> bool:
 
 
 def object_points(drive: Drive, inst: Instance, frame_ids: list[int], images: dict[int, np.ndarray],
-                  s: GraphSettings, seed: int, scans: dict) -> tuple[np.ndarray, np.ndarray]:
+                  s: GraphSettings, seed: int, scans: Mapping) -> tuple[np.ndarray, np.ndarray]:
     """LiDAR points inside the box accumulated over the training frames, in the
     box frame, coloured from the image of the frame they were scanned in; random
     points on the box surface if the LiDAR saw too little."""
@@ -85,14 +86,11 @@ def object_points(drive: Drive, inst: Instance, frame_ids: list[int], images: di
     for fi in frame_ids:
         if fi not in inst.T_world_obj or fi not in scans:
             continue
-        w = scans[fi][0]
+        scan = scans[fi]
+        w = scan.xyz
         T_obj_world = invert_T(inst.T_world_obj[fi])
-        # Only the scan points near the box (KD-tree of the scan, built once per frame).
-        tree = scans.setdefault(("tree", fi), None)
-        if tree is None:
-            from scipy.spatial import cKDTree
-
-            tree = scans[("tree", fi)] = cKDTree(w)
+        # Only the scan points near the box (KD-tree of the scan, built once while it is cached).
+        tree = scan.tree
         near = np.asarray(tree.query_ball_point(inst.T_world_obj[fi][:3, 3], float(np.linalg.norm(half)) + 0.2),
                           dtype=np.int64)
         if len(near) == 0:
@@ -131,7 +129,7 @@ def object_points(drive: Drive, inst: Instance, frame_ids: list[int], images: di
 
 def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: InitSettings,
                       boxes: dict[int, list[Box]], images: dict[int, np.ndarray],
-                      sky: dict[int, np.ndarray] | None, scans: dict) -> InitPoints:
+                      sky: dict[int, np.ndarray] | None, scans: Mapping) -> InitPoints:
     mode = s.init
     if mode == "auto":
         mode = "ply" if s.init_points else ("lidar" if drive.has_lidar else "triangulated")

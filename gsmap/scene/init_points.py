@@ -10,6 +10,7 @@ random points near the trajectory and on a far shell that some camera sees.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Callable
 
@@ -141,38 +142,71 @@ def voxel_downsample(xyz: np.ndarray, voxel: float) -> np.ndarray:
     return np.asarray(pc.voxel_down_sample(voxel).points)
 
 
-def world_scans(drive: Drive, frame_ids: list[int]) -> dict[int, np.ndarray]:
-    """LiDAR scans of the frames in world coordinates [M,3] (each read once)."""
-    out = {}
-    for fi in frame_ids:
-        f = drive.frames[fi]
-        if f.lidar_path is None or f.T_world_lidar is None:
-            continue
-        p = drive.load_lidar(f)[:, :3].astype(np.float64)
-        r = np.linalg.norm(p, axis=1)
-        p = p[r > 1.5]
-        out[fi] = np.ascontiguousarray(p @ f.T_world_lidar[:3, :3].T + f.T_world_lidar[:3, 3]), r[r > 1.5]
-    return out
+class WorldScan:
+    """One frame's LiDAR scan in world coordinates: xyz [M,3], ranges [M] (sensor
+    frame), and a KD-tree over xyz built on first use (object_points asks for it)."""
+
+    def __init__(self, xyz: np.ndarray, ranges: np.ndarray):
+        self.xyz, self.ranges = xyz, ranges
+        self._tree = None
+
+    @property
+    def tree(self):
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.xyz)
+        return self._tree
+
+
+def world_scan(drive: Drive, fi: int) -> WorldScan:
+    f = drive.frames[fi]
+    p = drive.load_lidar(f)[:, :3].astype(np.float64)
+    r = np.linalg.norm(p, axis=1)
+    p = p[r > 1.5]
+    return WorldScan(np.ascontiguousarray(p @ f.T_world_lidar[:3, :3].T + f.T_world_lidar[:3, 3]), r[r > 1.5])
+
+
+# Scans kept decoded at once during the initialisation: drives up to this many
+# frames read each scan once; longer ones re-read some (bounded memory: ~4 MB each).
+SCAN_CACHE = 64
+
+
+def world_scans(drive: Drive, frame_ids: list[int], capacity: int = SCAN_CACHE):
+    """frame index -> WorldScan for the frames with LiDAR, read on demand (gsmap.lru)."""
+    from gsmap.lru import LRUMapping
+
+    keys = [fi for fi in frame_ids if drive.frames[fi].lidar_path is not None and drive.frames[fi].T_world_lidar is not None]
+    return LRUMapping(keys, lambda fi: world_scan(drive, fi), capacity)
+
+
+# Accumulated scan points beyond this are voxelised before more are added, so a
+# long drive's initial cloud is bounded by the scene, not by the number of frames.
+ACCUMULATE_MAX_POINTS = 4_000_000
 
 
 def lidar_points(drive: Drive, frame_ids: list[int], settings: InitSettings, boxes_per_frame: dict[int, list[Box]],
                  images: dict[int, np.ndarray], sky: dict[int, np.ndarray] | None = None,
-                 scans: dict | None = None) -> InitPoints:
+                 scans: Mapping | None = None) -> InitPoints:
     """Accumulated, box-cleaned, voxelised, coloured LiDAR of the training frames."""
     rng = np.random.default_rng(settings.seed)
     scans = world_scans(drive, frame_ids) if scans is None else scans
-    chunks = []
+    chunks, n_acc = [], 0
     for fi in frame_ids:
         if fi not in scans:
             continue
-        w, r = scans[fi][0], scans[fi][1]
-        w = w[r < settings.max_range]
+        scan = scans[fi]
+        w = scan.xyz[scan.ranges < settings.max_range]
         if len(w) > settings.per_scan:
             w = w[rng.choice(len(w), settings.per_scan, replace=False)]
         boxes = boxes_per_frame.get(fi, [])
         if boxes:
             w = w[~in_boxes(w, boxes, settings.box_margin)]
         chunks.append(w)
+        n_acc += len(w)
+        if n_acc > ACCUMULATE_MAX_POINTS:
+            chunks = [voxel_downsample(np.concatenate(chunks), settings.voxel)]
+            n_acc = len(chunks[0])
     if not chunks:
         raise InputError("no LiDAR scans in the training frames", drive.root, "use --init triangulated")
     xyz = voxel_downsample(np.concatenate(chunks), settings.voxel)

@@ -13,59 +13,12 @@ anything (`in`, `len` and iteration are free); a value is decoded on a miss.
 """
 from __future__ import annotations
 
-from collections import OrderedDict
-from collections.abc import Callable, Iterator, Mapping
-from typing import Generic, TypeVar
-
 import numpy as np
 
-from gsmap.errors import InputError
 from gsmap.kitti.drive import Drive
+from gsmap.lru import LRUMapping
 from gsmap.train.data import (FrameData, check_image_sizes, level_mask, level_rgb, level_size, load_frame, load_image,
                               optional_mask)
-
-V = TypeVar("V")
-
-
-class LRUMapping(Mapping, Generic[V]):
-    """Read-only Mapping of fixed `keys` -> load(key), keeping the `capacity` most
-    recently read values. `decoded` counts the loads (misses)."""
-
-    def __init__(self, keys: list[int], load: Callable[[int], V], capacity: int):
-        if capacity < 1:
-            raise InputError(f"the frame cache must hold at least 1 frame, got {capacity}")
-        self._keys = list(keys)
-        self._key_set = set(self._keys)
-        self._load = load
-        self.capacity = int(capacity)
-        self._cache: OrderedDict[int, V] = OrderedDict()
-        self.decoded = 0
-
-    def __getitem__(self, key: int) -> V:
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key]
-        if key not in self._key_set:
-            raise KeyError(key)
-        value = self._load(key)
-        self.decoded += 1
-        self._cache[key] = value
-        if len(self._cache) > self.capacity:
-            self._cache.popitem(last=False)
-        return value
-
-    def __contains__(self, key: object) -> bool:   # without loading (Mapping's default would)
-        return key in self._key_set
-
-    def __iter__(self) -> Iterator[int]:
-        return iter(self._keys)
-
-    def __len__(self) -> int:
-        return len(self._keys)
-
-    def cached(self) -> list[int]:
-        """Keys whose values are held now, least recently used first."""
-        return list(self._cache)
 
 
 def frame_store(drive: Drive, frame_ids: list[int], scale: float, downscales: list[int], *, with_gt: bool = False,

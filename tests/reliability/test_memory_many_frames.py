@@ -144,3 +144,31 @@ def test_initialisation_reads_images_through_a_bounded_cache(tmp_path, monkeypat
 def _frame_bytes(fd) -> int:
     return sum(t.numel() * t.element_size() for L in fd.levels.values()
                for t in (L.rgb, L.lidar, L.sky, L.dynamic) if t is not None)
+
+
+def test_initialisation_reads_lidar_scans_through_a_bounded_cache(tmp_path, monkeypatch):
+    """The LiDAR initialiser and the rigid nodes' point collection read each scan on
+    demand: at most the scan cache's capacity is decoded at once, and the result equals
+    a run where every scan stays cached."""
+    import gsmap.scene.init_points as ip
+    from gsmap.kitti import read_drive
+
+    n = 30
+    drive = read_drive(kitti_writer.make_raw_drive(tmp_path / "d", n=n).drive)
+    assert drive.has_lidar
+    ids = list(range(n))
+    settings = ip.InitSettings(voxel=0.2, seed=0)
+    images = {i: drive.load_image(drive.frames[i]) for i in ids}
+    full = ip.lidar_points(drive, ids, settings, {}, images, scans=ip.world_scans(drive, ids, capacity=n))
+    seen = _track_alive(monkeypatch, ip, "world_scan")
+    small = ip.world_scans(drive, ids, capacity=4)
+    bounded = ip.lidar_points(drive, ids, settings, {}, images, scans=small)
+    assert seen["loads"] == n and seen["max"] <= 5, seen
+    assert len(small.cached()) == 4
+    np.testing.assert_array_equal(bounded.xyz, full.xyz)
+    # Beyond the accumulation bound the cloud is voxelised on the way: same voxels, bounded size.
+    monkeypatch.setattr(ip, "ACCUMULATE_MAX_POINTS", 50)
+    streamed = ip.lidar_points(drive, ids, settings, {}, images, scans=ip.world_scans(drive, ids, capacity=4))
+    assert len(streamed.xyz) > 0
+    key = lambda x: set(map(tuple, np.floor(x / 0.2).astype(int)))  # noqa: E731
+    assert len(key(streamed.xyz) ^ key(full.xyz)) <= 0.05 * len(key(full.xyz))
