@@ -40,14 +40,20 @@ def locate_sequence(map_dir: Path, images_dir: Path, out_dir: Path, config: Loca
     results: list[dict[str, Any]] = []
     prev: np.ndarray | None = None
     for i, p in enumerate(progress(images, desc="locate") if progress else images):
-        img = read_rgb(p)
-        res = None
-        if prev is not None:
-            res = session.locate(img, K=K, prior_xyz=prev[:3, 3], prior_radius=track_radius_m, query_name=p.name)
-            res["mode"] = "tracking"
-        if res is None or res["status"] != "localized":
-            res = session.locate(img, K=K, query_name=p.name)
-            res["mode"] = "global"
+        try:
+            img = read_rgb(p)
+            res = None
+            if prev is not None:
+                res = session.locate(img, K=K, prior_xyz=prev[:3, 3], prior_radius=track_radius_m, query_name=p.name)
+                res["mode"] = "tracking"
+            if res is None or res["status"] != "localized":
+                res = session.locate(img, K=K, query_name=p.name)
+                res["mode"] = "global"
+        except InputError as e:
+            # One bad frame (unreadable, truncated, another camera's size) must not end a
+            # drive's stream: it is a failed frame, named, and tracking starts over.
+            res = {"query": p.name, "status": "failed", "reason": f"{p}: {e.problem}", "T_world_cam": None,
+                   "mode": "skipped", "num_iterations": 0, "timings_ms": {}}
         res["timestamp"] = i / fps
         results.append(res)
         prev = np.array(res["T_world_cam"]) if res["status"] == "localized" else None

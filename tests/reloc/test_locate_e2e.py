@@ -106,3 +106,37 @@ def test_queries_that_are_not_what_they_seem(corridor_map, tmp_path):
         assert outcomes[name] == 3, (name, outcomes[name])
     for name in ("one_pixel.png", "truncated.png", "not_an_image.png"):
         assert outcomes[name] == 2, (name, outcomes[name])
+
+
+def test_sequence_tracks_and_writes_kitti_and_tum_trajectories_past_a_bad_frame(corridor_map, tmp_path):
+    """`--sequence`: frames in order, the previous pose as prior; a truncated frame in the
+    middle is a named failed frame (the stream goes on); KITTI and TUM files hold the
+    localized poses (what evo reads)."""
+    from gsmap.io.images import write_rgb
+    from gsmap.reloc.config import LocateConfig
+    from gsmap.reloc.sequence import locate_sequence
+
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    poses = [make_T(so3_exp([0.0, np.radians(4.0), 0.0]), [0.45, -0.1, z]) for z in (7.1, 7.3, 7.5)]
+    write_rgb(seq / "000000.png", render_query(corridor_map, poses[0]))
+    write_rgb(seq / "000002.png", render_query(corridor_map, poses[1]))
+    write_rgb(seq / "000003.png", render_query(corridor_map, poses[2]))
+    good = (seq / "000000.png").read_bytes()
+    (seq / "000001.png").write_bytes(good[: len(good) // 2])          # truncated: no IEND
+    files = locate_sequence(corridor_map, seq, tmp_path / "out", LocateConfig(min_inliers=20, min_spread=0.05))
+    results = json.loads(Path(files["results"]).read_text())
+    assert [r["query"] for r in results] == ["000000.png", "000001.png", "000002.png", "000003.png"]
+    bad = results[1]
+    assert bad["status"] == "failed" and "000001.png" in bad["reason"] and bad["T_world_cam"] is None
+    ok = [r for r in results if r["status"] == "localized"]
+    assert len(ok) == 3, [r.get("reason") for r in results]
+    assert results[2]["mode"] == "global" and results[3]["mode"] == "tracking"   # tracking restarts after the bad frame
+    for r, T_gt in zip(ok, poses):
+        dt, _ = pose_error(np.array(r["T_world_cam"]), T_gt)
+        assert dt < 0.03, dt
+    kitti = np.loadtxt(files["kitti"]).reshape(-1, 3, 4)
+    tum = np.loadtxt(files["tum"]).reshape(-1, 8)
+    assert kitti.shape == (3, 3, 4) and tum.shape == (3, 8)
+    np.testing.assert_allclose(kitti[:, :, 3], tum[:, 1:4], atol=1e-6)
+    np.testing.assert_allclose(kitti[:, :, 3], [np.array(r["T_world_cam"])[:3, 3] for r in ok], atol=1e-6)
