@@ -47,7 +47,7 @@ def table(d: dict) -> str:
             out.append(f"| {name} | {kind.replace('_', '-')} | {m.get('init')} | {m.get('gaussians')} | "
                        f"{_f(m.get('heldout_psnr'), 2)} / {_f(m.get('heldout_ssim'), 3)} ({m.get('eval_set')}) | "
                        f"{pct(m.get('render_depth_vs_gt_median_rel'))} | {pct(m.get('anchor_depth_vs_gt_median_rel'))} | "
-                       f"{'reused (bench/locate.py)' if (m.get('build_s') or 0) < 1 else _f(m.get('build_s'), 0)} |")
+                       f"{'reused' if (m.get('build_s') or 0) < 1 else _f(m.get('build_s'), 0)} |")
     return "\n".join(out)
 
 
