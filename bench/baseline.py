@@ -70,28 +70,15 @@ def point_depth_check(points_dir: Path, gt_depth_dir: Path | None) -> dict | Non
         return None
     from gsmap.io.exr import read_depth_exr
     from gsmap.sfm import load_point_map
+    from gsmap.sfm.model import observation_depth_errors
 
-    pm = load_point_map(points_dir)
-    rel = []
-    for c, name in enumerate(pm.names):
+    def gt(name: str):
         p = gt_depth_dir / (Path(name).stem + ".exr")
-        if not p.is_file():
-            continue
-        D = read_depth_exr(p)
-        idx = pm.point_of_keypoint[c][pm.point_of_keypoint[c] >= 0]
-        T = np.linalg.inv(pm.T_world_cam[c])
-        pc = pm.xyz[idx] @ T[:3, :3].T + T[:3, 3]
-        uv = pc[:, :2] / pc[:, 2:] * [pm.K[0, 0], pm.K[1, 1]] + pm.K[:2, 2]
-        ij = np.rint(uv).astype(int)
-        best = np.full(len(pc), np.inf)
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                d = D[np.clip(ij[:, 1] + dy, 0, D.shape[0] - 1), np.clip(ij[:, 0] + dx, 0, D.shape[1] - 1)]
-                best = np.minimum(best, np.where(np.isfinite(d), np.abs(pc[:, 2] - d) / d, np.inf))
-        rel.append(best)
-    if not rel:
+        return read_depth_exr(p) if p.is_file() else None
+
+    rel = observation_depth_errors(load_point_map(points_dir), gt)
+    if not len(rel):
         return None
-    rel = np.concatenate(rel)
     return {"observations": int(len(rel)), "median_rel_depth_err": float(np.median(rel)),
             "p90_rel_depth_err": float(np.percentile(rel, 90)), "frac_within_10pct": float(np.mean(rel < 0.1))}
 

@@ -204,3 +204,27 @@ def load_points(points_dir: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndar
     for i, p in enumerate(rec.points3D.values()):
         xyz[i], rgb[i], err[i] = p.xyz, p.color, p.error
     return xyz, rgb, err
+
+
+def observation_depth_errors(pm: PointMap, depth_of_image) -> np.ndarray:
+    """Relative depth error |z - D| / D of every observation of the point map against a
+    reference depth: depth_of_image(name) -> [H,W] z-depth (inf = none) or None to skip
+    the image. The best of the 3x3 pixels around the projection counts (keypoints sit on
+    edges, where one pixel can jump to the background). -> [M] (inf: no finite depth)."""
+    rel = []
+    for c, name in enumerate(pm.names):
+        D = depth_of_image(name)
+        if D is None:
+            continue
+        idx = pm.point_of_keypoint[c][pm.point_of_keypoint[c] >= 0]
+        T = np.linalg.inv(pm.T_world_cam[c])
+        pc = pm.xyz[idx] @ T[:3, :3].T + T[:3, 3]
+        uv = pc[:, :2] / pc[:, 2:] * [pm.K[0, 0], pm.K[1, 1]] + pm.K[:2, 2]
+        ij = np.rint(uv).astype(int)
+        best = np.full(len(pc), np.inf)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                d = D[np.clip(ij[:, 1] + dy, 0, D.shape[0] - 1), np.clip(ij[:, 0] + dx, 0, D.shape[1] - 1)]
+                best = np.minimum(best, np.where(np.isfinite(d), np.abs(pc[:, 2] - d) / d, np.inf))
+        rel.append(best)
+    return np.concatenate(rel) if rel else np.zeros(0)

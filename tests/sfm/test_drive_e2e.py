@@ -42,22 +42,11 @@ def test_model_matches_the_drive(tiny_drive, tiny_points):
 def test_points_lie_on_the_true_surfaces(tiny_drive, tiny_points):
     """Each point's depth in each observing camera against the ground-truth depth
     (best of the 3x3 pixels around its projection: keypoints sit on edges)."""
+    from gsmap.sfm.model import observation_depth_errors
+
     pm = load_point_map(tiny_points)
-    rel = []
-    for c, name in enumerate(pm.names):
-        D = read_depth_exr(tiny_drive.gt_dir / "depth" / name.replace(".png", ".exr"))
-        idx = pm.point_of_keypoint[c][pm.point_of_keypoint[c] >= 0]
-        T = np.linalg.inv(pm.T_world_cam[c])
-        pc = pm.xyz[idx] @ T[:3, :3].T + T[:3, 3]
-        uv = pc[:, :2] / pc[:, 2:] * [pm.K[0, 0], pm.K[1, 1]] + pm.K[:2, 2]
-        ij = np.rint(uv).astype(int)
-        best = np.full(len(pc), np.inf)
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                d = D[np.clip(ij[:, 1] + dy, 0, D.shape[0] - 1), np.clip(ij[:, 0] + dx, 0, D.shape[1] - 1)]
-                best = np.minimum(best, np.where(np.isfinite(d), np.abs(pc[:, 2] - d) / d, np.inf))
-        rel.append(best)
-    rel = np.concatenate(rel)
+    gt = tiny_drive.gt_dir / "depth"
+    rel = observation_depth_errors(pm, lambda name: read_depth_exr(gt / name.replace(".png", ".exr")))
     assert len(rel) > 60
     assert np.median(rel) < 0.03          # 310x94 pixels: 1 px is ~1% of depth at 15 m
     assert np.mean(rel < 0.10) > 0.7       # measured 0.74 at this size (see the report: edge keypoints)
