@@ -9,6 +9,20 @@ from __future__ import annotations
 import numpy as np
 
 
+
+def tracks_by_length(obs_point: np.ndarray):
+    """Observations [M] (point id of each) grouped into tracks of equal length L >= 2,
+    so a per-track computation runs batched: yields (point ids [T], observation
+    indices [T,L]) per length."""
+    order = np.argsort(obs_point, kind="stable")
+    pts, starts, counts = np.unique(obs_point[order], return_index=True, return_counts=True)
+    for L in np.unique(counts):
+        if L < 2:
+            continue
+        sel = counts == L
+        yield pts[sel], order[starts[sel][:, None] + np.arange(L)[None, :]]
+
+
 def fundamental_from_poses(K: np.ndarray, T_cam0_world: np.ndarray, T_cam1_world: np.ndarray) -> np.ndarray:
     """F [3,3] with x1^T F x0 = 0 for pixels x0 in camera 0 and x1 in camera 1."""
     T10 = T_cam1_world @ np.linalg.inv(T_cam0_world)
@@ -44,14 +58,8 @@ def triangulate_dlt(obs_point: np.ndarray, obs_image: np.ndarray, obs_uv: np.nda
     P = T_cam_world[obs_image, :3, :]                                   # [M,3,4]
     rows = np.concatenate([xn[:, :1, None] * P[:, 2:3] - P[:, 0:1],     # u p3 - p1
                            xn[:, 1:2, None] * P[:, 2:3] - P[:, 1:2]], axis=1)  # [M,2,4]
-    order = np.argsort(obs_point, kind="stable")
-    pts, starts, counts = np.unique(obs_point[order], return_index=True, return_counts=True)
-    for L in np.unique(counts):
-        if L < 2:
-            continue
-        sel = counts == L
-        idx = starts[sel][:, None] + np.arange(L)[None, :]              # [T,L] into order
-        A = rows[order[idx]].reshape(-1, 2 * L, 4)                       # [T,2L,4]
+    for pts, obs in tracks_by_length(obs_point):
+        A = rows[obs].reshape(len(pts), -1, 4)                           # [T,2L,4]
         # normalise rows so every observation weighs the same
         A = A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-12)
         _, _, Vt = np.linalg.svd(A)
@@ -60,7 +68,7 @@ def triangulate_dlt(obs_point: np.ndarray, obs_image: np.ndarray, obs_uv: np.nda
         ok = np.abs(w) > 1e-12
         out = np.full((len(h), 3), np.nan)
         out[ok] = h[ok, :3] / w[ok, None]
-        X[pts[sel]] = out
+        X[pts] = out
     return X
 
 
@@ -165,14 +173,8 @@ def max_ray_angle(X: np.ndarray, obs_point: np.ndarray, obs_image: np.ndarray,
     rays = X[obs_point] - C[obs_image]
     rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
     out = np.zeros(n)
-    order = np.argsort(obs_point, kind="stable")
-    pts, starts, counts = np.unique(obs_point[order], return_index=True, return_counts=True)
-    for L in np.unique(counts):
-        if L < 2:
-            continue
-        sel = counts == L
-        idx = starts[sel][:, None] + np.arange(L)[None, :]
-        r = rays[order[idx]]                                             # [T,L,3]
+    for pts, obs in tracks_by_length(obs_point):
+        r = rays[obs]                                                    # [T,L,3]
         cos = np.einsum("tid,tjd->tij", r, r)
-        out[pts[sel]] = np.arccos(np.clip(cos.min(axis=(1, 2)), -1.0, 1.0))
+        out[pts] = np.arccos(np.clip(cos.min(axis=(1, 2)), -1.0, 1.0))
     return out
