@@ -162,6 +162,8 @@ def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init
 
         planes = fit_camera_planes(drive, frame_ids, pts.xyz, init_s.seed)
         pts = with_ground_prior(drive, planes, frame_ids, init_s, pts, images, sky)
+    if not drive.has_lidar:
+        pts = InitPoints(pts.xyz, pts.rgb, pts.source, depth_prior=pts.xyz.copy())
     if planes:
         from gsmap.scene.ground_prior import over_the_road
 
@@ -245,4 +247,5 @@ def init_graph(drive: Drive, frame_ids: list[int], s: GraphSettings, init_s: Ini
     log.info("initial graph: %d background Gaussians (%s), %d dynamic nodes", len(bg.gaussians), bgp.source, len(dyn))
     graph = SceneGraph(bg, dyn, skynode)
     graph.init_source = bgp.source
+    graph.depth_prior_points = bgp.depth_prior
     return graph

@@ -26,6 +26,9 @@ class InitPoints:
     xyz: np.ndarray      # [N,3] world
     rgb: np.ndarray      # [N,3] in [0,1]
     source: str          # "lidar" | "triangulated" | "ply"
+    # Drives without LiDAR: the measured points (triangulated + road prior, no random
+    # fill) whose depth supervises training in place of the LiDAR term.
+    depth_prior: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -259,7 +262,7 @@ def add_extra_points(drive: Drive, frame_ids: list[int], settings: InitSettings,
             idx = rng.choice(idx, cap, replace=False)
         parts = [base.xyz, extra[idx]]
         cols = [base.rgb, rgb[idx]]
-    return InitPoints(np.concatenate(parts), np.concatenate(cols), base.source)
+    return InitPoints(np.concatenate(parts), np.concatenate(cols), base.source, base.depth_prior)
 
 
 Initialiser = Callable[..., InitPoints]

@@ -80,6 +80,7 @@ class LevelData:
     lidar: torch.Tensor | None # [H,W] 0 = no return
     sky: torch.Tensor | None   # [H,W] bool
     dynamic: torch.Tensor | None
+    depth_prior: torch.Tensor | None = None   # [H,W] 0 = none: depth of the prior points (no LiDAR)
 
 
 @dataclass
@@ -140,8 +141,11 @@ def load_image(drive: Drive, fi: int) -> np.ndarray:
     return img
 
 
-def load_frame(drive: Drive, fi: int, scale: float, downscales: list[int], with_gt: bool = False) -> FrameData:
-    """Frame fi decoded and resized for every level (image, masks, LiDAR depth, GT depth)."""
+def load_frame(drive: Drive, fi: int, scale: float, downscales: list[int], with_gt: bool = False,
+               depth_points: np.ndarray | None = None) -> FrameData:
+    """Frame fi decoded and resized for every level (image, masks, LiDAR depth, GT depth).
+    depth_points [N,3] (world): for a frame without LiDAR, their z-buffered depth is the
+    level's `depth_prior` (a LiDAR-free build's stand-in for the LiDAR term)."""
     f = drive.frames[fi]
     img = load_image(drive, fi)
     sky = optional_mask(f.sky_mask_path)
@@ -159,6 +163,8 @@ def load_frame(drive: Drive, fi: int, scale: float, downscales: list[int], with_
             torch.from_numpy(lidar_depth_map(pts, K, Tcw, W, H)) if pts is not None else None,
             torch.from_numpy(level_mask(sky, W, H)) if sky is not None else None,
             torch.from_numpy(level_mask(dyn, W, H)) if dyn is not None else None,
+            torch.from_numpy(lidar_depth_map(depth_points, K, Tcw, W, H))
+            if pts is None and depth_points is not None else None,
         )
     if with_gt and drive.gt_dir is not None:
         p = drive.gt_dir / "depth" / f"{f.name}.exr"

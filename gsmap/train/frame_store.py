@@ -22,11 +22,12 @@ from gsmap.train.data import (FrameData, check_image_sizes, level_mask, level_rg
 
 
 def frame_store(drive: Drive, frame_ids: list[int], scale: float, downscales: list[int], *, with_gt: bool = False,
-                capacity: int = 96) -> LRUMapping[FrameData]:
+                capacity: int = 96, depth_points: np.ndarray | None = None) -> LRUMapping[FrameData]:
     """frame index -> FrameData for `frame_ids`; every frame's image size is checked
-    from its header first (InputError before anything is trained)."""
+    from its header first (InputError before anything is trained). depth_points: see
+    gsmap.train.data.load_frame."""
     check_image_sizes(drive, frame_ids)
-    return LRUMapping(frame_ids, lambda fi: load_frame(drive, fi, scale, downscales, with_gt), capacity)
+    return LRUMapping(frame_ids, lambda fi: load_frame(drive, fi, scale, downscales, with_gt, depth_points), capacity)
 
 
 def level1_images(drive: Drive, frame_ids: list[int], scale: float, capacity: int) -> LRUMapping[np.ndarray]:

@@ -95,6 +95,23 @@ def _regularisers(graph, out, t: float, cfg: BuildConfig) -> torch.Tensor:
     return reg
 
 
+def _depth_prior(map_dir: Path, points: np.ndarray | None) -> np.ndarray | None:
+    """The LiDAR-free depth prior points [N,3]: written beside the checkpoints when a
+    build starts (points given), read back when it resumes (points None)."""
+    from safetensors.numpy import load_file, save_file
+
+    from gsmap.io.atomic import atomic_path
+    from gsmap.train.checkpoint import CKPT_DIR
+
+    path = Path(map_dir) / CKPT_DIR / "depth_prior.safetensors"
+    if points is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as tmp:
+            save_file({"xyz": np.ascontiguousarray(points, dtype=np.float64)}, str(tmp))
+        return points
+    return load_file(str(path))["xyz"] if path.is_file() else None
+
+
 def _load_drive(drive_path):
     from gsmap.kitti import Drive, read_drive
 
@@ -235,6 +252,12 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
         graph = init_graph(drive_s, train_ids, gs, ins, images, sky or None, extent)
         del images, sky                  # their cached frames are not needed for training
         start, history, elapsed0 = 0, [], 0.0
+    depth_points = _depth_prior(map_dir, getattr(graph, "depth_prior_points", None) if doc is None else None)
+    if depth_points is not None:
+        # No LiDAR: the measured points' depth supervises in its place (a resumed build
+        # reads the same points back from the checkpoint folder).
+        frames = frame_store(drive, sorted(set(train_ids) | set(eval_ids)), scale, downscales, with_gt=True,
+                             capacity=cfg.frame_cache, depth_points=depth_points)
 
     opt = make_optimizer(graph, cfg, extent)
     stats = {n.name: DensifyStats(len(n.gaussians)) for n in graph.gaussian_nodes()}
@@ -273,7 +296,8 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
             if out.means2d is not None and out.means2d.requires_grad:
                 out.means2d.retain_grad()
             reg = _regularisers(graph, out, float(fi), cfg)
-            loss, terms = total_loss(out.rgb, L.rgb, lambda_ssim=cfg.lambda_ssim, depth=out.depth, lidar=L.lidar,
+            loss, terms = total_loss(out.rgb, L.rgb, lambda_ssim=cfg.lambda_ssim, depth=out.depth,
+                                     lidar=L.lidar if L.lidar is not None else L.depth_prior,
                                      lambda_depth=cfg.lambda_depth, alpha=out.alpha, sky=L.sky,
                                      lambda_opacity=cfg.lambda_opacity, reg=reg)
             lv = float(loss.detach())

@@ -13,7 +13,22 @@ def test_build_without_lidar_initialises_from_triangulation(tiny_drive, tmp_path
     cfg = PRESETS["fast"].replace(iters=20, holdout=0, scale=1.0, res_schedule=((0.0, 1),), densify_start=1000,
                                   checkpoint_every=1000, n_near=200, n_far=100, sky_resolution=8,
                                   max_init_points=5000, rigid_nodes=False, deformable_nodes=False)
-    map_dir = build_map(no_lidar, tmp_path / "MAP", cfg)
+    from gsmap.train import trainer as trainer_mod
+
+    used = []
+    real = trainer_mod._depth_prior
+
+    def spy(map_dir, points):
+        out = real(map_dir, points)
+        used.append(0 if out is None else len(out))
+        return out
+
+    trainer_mod._depth_prior = spy
+    try:
+        map_dir = build_map(no_lidar, tmp_path / "MAP", cfg)
+    finally:
+        trainer_mod._depth_prior = real
+    assert used and used[0] > 0           # the triangulated + road-prior points supervise depth
     manifest = json.loads((map_dir / "map.json").read_text())
     assert manifest["init"] == "triangulated"
     bg = next(n for n in manifest["nodes"] if n["type"] == "background")

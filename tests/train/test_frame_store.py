@@ -128,3 +128,34 @@ def test_a_wrong_size_frame_stops_the_build_before_training(tiny_drive, tmp_path
     with pytest.raises(InputError, match="image is 40x16, the drive's camera is 80x32") as e:
         build_map(drive, tmp_path / "M", tiny_config(frame_cache=1))
     assert str(small) in str(e.value) and steps == []
+
+
+def test_depth_prior_stands_in_for_lidar_only_on_frames_without_it(tiny_drive):
+    """LiDAR-free builds: the prior points' z-buffered depth becomes each level's
+    depth_prior where the frame has no LiDAR; frames with LiDAR keep theirs and get none."""
+    rng = np.random.default_rng(0)
+    ids = [0, 1]
+    T = tiny_drive.frames[0].T_world_cam
+    pc = np.c_[rng.uniform(-2, 2, 200), rng.uniform(-1, 1, 200), rng.uniform(4, 12, 200)]
+    world = pc @ T[:3, :3].T + T[:3, 3]
+    with_lidar = frame_store(tiny_drive, ids, 1.0, [1, 2], depth_points=world)
+    assert with_lidar[0].levels[1].lidar is not None and with_lidar[0].levels[1].depth_prior is None
+    no_lidar = replace(tiny_drive, frames=[replace(f, lidar_path=None, T_world_lidar=None) for f in tiny_drive.frames])
+    store = frame_store(no_lidar, ids, 1.0, [1, 2], depth_points=world)
+    for d in (1, 2):
+        L = store[0].levels[d]
+        assert L.lidar is None
+        want = lidar_depth_map(world, L.K.double().numpy(), invert_T(T), L.width, L.height)
+        np.testing.assert_array_equal(L.depth_prior.numpy(), want)
+        assert (L.depth_prior > 0).sum() > 50
+    assert frame_store(no_lidar, ids, 1.0, [1])[0].levels[1].depth_prior is None
+
+
+
+def test_depth_prior_points_round_trip_through_the_checkpoint_folder(tmp_path):
+    """Written beside the checkpoints when a LiDAR-free build starts, read back on resume."""
+    pts = np.random.default_rng(1).normal(size=(10, 3))
+    assert trainer_mod._depth_prior(tmp_path / "M", None) is None          # nothing written yet
+    trainer_mod._depth_prior(tmp_path / "M", pts)
+    assert (tmp_path / "M" / "checkpoints" / "depth_prior.safetensors").is_file()
+    np.testing.assert_array_equal(trainer_mod._depth_prior(tmp_path / "M", None), pts)
