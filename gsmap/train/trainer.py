@@ -296,10 +296,11 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
             if out.means2d is not None and out.means2d.requires_grad:
                 out.means2d.retain_grad()
             reg = _regularisers(graph, out, float(fi), cfg)
+            lidar = L.lidar is not None
             loss, terms = total_loss(out.rgb, L.rgb, lambda_ssim=cfg.lambda_ssim, depth=out.depth,
-                                     lidar=L.lidar if L.lidar is not None else L.depth_prior,
-                                     lambda_depth=cfg.lambda_depth, alpha=out.alpha, sky=L.sky,
-                                     lambda_opacity=cfg.lambda_opacity, reg=reg)
+                                     lidar=L.lidar if lidar else L.depth_prior,
+                                     lambda_depth=cfg.lambda_depth if lidar else cfg.lambda_depth_prior,
+                                     alpha=out.alpha, sky=L.sky, lambda_opacity=cfg.lambda_opacity, reg=reg)
             lv = float(loss.detach())
             if not math.isfinite(lv) or (ema is not None and step - start > 20 and lv > cfg.explode_factor * ema):
                 where = (f"the last good checkpoint (step {last_ckpt}) is kept in {map_dir / ck.CKPT_DIR}"
