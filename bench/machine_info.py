@@ -7,18 +7,21 @@ import platform
 from typing import Any
 
 
-def machine(**extra: Any) -> dict[str, Any]:
-    """CPU model, cores, Python, platform, torch/CUDA if importable, load average now; plus `extra`."""
-    cpu = platform.processor() or platform.machine()
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo), or what platform knows."""
     try:
         for line in open("/proc/cpuinfo"):
             if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+                return line.split(":", 1)[1].strip()
     except OSError:
         pass
+    return platform.processor() or platform.machine()
+
+
+def machine(**extra: Any) -> dict[str, Any]:
+    """CPU model, cores, Python, platform, torch/CUDA if importable, load average now; plus `extra`."""
     info: dict[str, Any] = {
-        "cpu": cpu,
+        "cpu": cpu_model(),
         "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),

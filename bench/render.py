@@ -107,18 +107,11 @@ def calibrate() -> float:
 
 
 def machine() -> dict:
-    model = "unknown"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     import gsplat
+    from machine_info import cpu_model  # bench/ is on sys.path when a script runs
 
     return {
-        "cpu": model,
+        "cpu": cpu_model(),
         "logical_cpus": os.cpu_count(),
         "numba_threads": numba.get_num_threads(),
         "numba_threading_layer": None,
