@@ -3,6 +3,10 @@ bench/results/locate.json.
 
     python bench/locate.py                 # all presets + the real traffic drive, settings below
     python bench/locate.py --quick         # smaller drives and builds (minutes, not hours)
+    python bench/locate.py --presets highway --no-outside --no-kitti   # one part; merged into --out
+
+Parts run separately are merged into --out (when its "quick" setting matches), and
+the summary keys are recomputed over every part stored there.
 
 For each synthetic preset: synth a drive, build a map, bake anchors, evaluate
 the drive's query set. Out-of-map queries: the query set of a drive with
@@ -58,6 +62,9 @@ def main() -> dict:
     ap.add_argument("--presets", default="town,boulevard,highway")
     ap.add_argument("--features", default="sift+nn", help="pipelines compared on town (comma-separated)")
     ap.add_argument("--no-kitti", action="store_true")
+    ap.add_argument("--no-outside", action="store_true", help="skip the out-of-map query set")
+    ap.add_argument("--compare-all", action="store_true",
+                    help="compare every --features pipeline on each preset, not only on town")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "locate.json")
     args = ap.parse_args()
 
@@ -72,8 +79,10 @@ def main() -> dict:
     loc = resolve(LOCATE_PRESETS, "default")
     result: dict = {"settings": {"frames": frames, "scale": scale, "build_preset": build_preset,
                                  "locate": loc.to_dict(), "quick": args.quick}, "machine": machine()}
-    all_rows_fp, all_queries = 0, 0
-    timings = []
+    if args.out.is_file():
+        old = json.loads(args.out.read_text())
+        if old.get("settings", {}).get("quick") == args.quick:
+            result = old | {"settings": result["settings"], "machine": result["machine"]}
 
     def build_and_eval(name: str, drive: Path, queries: Path, build_kw: dict, configs: dict) -> dict:
         map_dir = args.work / f"map_{name}"
@@ -95,7 +104,8 @@ def main() -> dict:
             synthesize(day, resolve(SYNTH_PRESETS, preset, frames=frames, scale=scale, seed=0), overwrite=True,
                        progress=False)
         drive = day / "2011_09_26_drive_0001_sync"
-        configs = {n: loc.replace(features=n) for n in args.features.split(",")} if preset == "town" else \
+        compare = preset == "town" or args.compare_all
+        configs = {n: loc.replace(features=n) for n in args.features.split(",")} if compare else \
             {loc.features: loc}
         m = build_and_eval(preset, drive, drive / "queries", {"scale": 1.0}, configs)
         maps[preset] = args.work / f"map_{preset}"
@@ -103,24 +113,23 @@ def main() -> dict:
         result[preset] = pick(s) | {"build_s": m["build_s"], "bake_s": m["bake_s"]}
         if preset == "town":
             result["methods"] = {k: pick(v) for k, v in m["methods"].items()}
-        all_rows_fp += s["false_positives"]
-        all_queries += s["queries"]
-        timings.append(s)
+        elif compare:
+            result.setdefault("methods_by_preset", {})[preset] = {k: pick(v) for k, v in m["methods"].items()}
         print(json.dumps({preset: result[preset]}), flush=True)
 
     # Out of map: another seed's queries against the first preset's map.
-    first = args.presets.split(",")[0]
-    other = args.work / "drive_outside"
-    if not (other / "2011_09_26_drive_0001_sync").is_dir():
-        synthesize(other, resolve(SYNTH_PRESETS, first, frames=frames, scale=scale, seed=97), overwrite=True,
-                   progress=False)
-    m = evaluate(maps[first], other / "2011_09_26_drive_0001_sync" / "queries", args.work / "eval_outside",
-                 configs={loc.features: loc})
-    s = m["methods"][loc.features]
-    result["out_of_map_failed_frac"] = s["failed_frac"]
-    result["out_of_map_queries"] = s["queries"]
-    all_rows_fp += s["localized"]          # any out-of-map "localized" is a false positive
-    all_queries += s["queries"]
+    if not args.no_outside:
+        first = args.presets.split(",")[0]
+        other = args.work / "drive_outside"
+        if not (other / "2011_09_26_drive_0001_sync").is_dir():
+            synthesize(other, resolve(SYNTH_PRESETS, first, frames=frames, scale=scale, seed=97), overwrite=True,
+                       progress=False)
+        m = evaluate(maps[first], other / "2011_09_26_drive_0001_sync" / "queries", args.work / "eval_outside",
+                     configs={loc.features: loc})
+        s = m["methods"][loc.features]
+        result["out_of_map_failed_frac"] = s["failed_frac"]
+        result["out_of_map_queries"] = s["queries"]
+        result["out_of_map_localized"] = s["localized"]   # any out-of-map "localized" is a false positive
 
     if not args.no_kitti and KITTI_TRAFFIC.is_dir():
         q = odd_frame_queries(KITTI_TRAFFIC, args.work / "kitti_traffic_queries")
@@ -128,10 +137,16 @@ def main() -> dict:
                            {loc.features: loc})
         s = m["methods"][loc.features]
         result["kitti_traffic"] = pick(s) | {"build_s": m["build_s"], "bake_s": m["bake_s"]}
-        all_rows_fp += s["false_positives"]
-        all_queries += s["queries"]
-        timings.append(s)
 
+    # Summary over every part stored (this run's and earlier merged ones).
+    parts = [result[k] for k in ("town", "boulevard", "highway", "kitti_traffic") if k in result]
+    timings = [p for p in parts if p.get("median_s_per_query") is not None]
+    all_rows_fp = sum(round(p["false_positive_frac"] * p["queries"]) for p in parts)
+    all_queries = sum(p["queries"] for p in parts)
+    if "out_of_map_queries" in result:
+        all_queries += result["out_of_map_queries"]
+        all_rows_fp += result.get("out_of_map_localized",
+                                  round((1 - result["out_of_map_failed_frac"]) * result["out_of_map_queries"]))
     result["false_positive_frac"] = all_rows_fp / max(all_queries, 1)
     result["median_s_per_query"] = float(np.median([t["median_s_per_query"] for t in timings]))
     result["median_iters"] = float(np.median([t["median_iters"] for t in timings]))
