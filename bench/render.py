@@ -412,20 +412,26 @@ def main(argv=None):
     # where the time of one 50k fwd+bwd call goes (the baseline's configuration)
     res["fwdbwd_stages_621x188_50k"] = stage_breakdown(scenes[50_000], half, reps)
 
-    # baseline: the same scene, the same loss, forward + backward, runs interleaved with ours
+    # baseline: the same scene, the same loss, forward + backward, runs interleaved with ours.
+    # The headline is 50k Gaussians at KITTI's full 1242x375, the training step that the
+    # issue's 7-9 s figure for a plain PyTorch tile rasterizer describes; the half
+    # resolution rows are kept beside it (there the fixed per-call costs weigh more).
     if not args.no_baseline:
         runs = {}
-        for nb in ((20_000,) if q else (50_000, N300)):
+        configs = ((20_000, half),) if q else ((50_000, full), (50_000, half), (N300, half))
+        for nb, cb in configs:
             gb = scenes.get(nb) or driving_scene(nb, seed=0)
-            runs[nb] = baseline_ratio(gb, half, 1 if q else max(5, reps))
-            print(f"[render bench] {nb}: torch tiles {runs[nb]['torch_tiles_ms']:.0f} ms vs cpu "
-                  f"{runs[nb]['cpu_ms']:.1f} ms: x{runs[nb]['speedup']}", file=sys.stderr)
-        head = 20_000 if q else 50_000
+            key = f"{nb}_{cb.width}x{cb.height}"
+            runs[key] = baseline_ratio(gb, cb, 1 if q else max(5, reps))
+            print(f"[render bench] {key}: torch tiles {runs[key]['torch_tiles_ms']:.0f} ms vs cpu "
+                  f"{runs[key]['cpu_ms']:.1f} ms: x{runs[key]['speedup']}", file=sys.stderr)
+        head = next(iter(runs))
         res["speedup_vs_torch_tiles"] = runs[head]["speedup"]
         res["speedup_vs_torch_tiles_config"] = runs[head]["scene"]
-        res["speedup_vs_torch_tiles_by_n"] = {str(k): v["speedup"] for k, v in runs.items()}
+        res["speedup_vs_torch_tiles_by_config"] = {k: v["speedup"] for k, v in runs.items()}
+        res["speedup_vs_torch_tiles_min"] = min(v["speedup"] for v in runs.values())
         res["torch_tiles_baseline"] = runs[head]
-        res["torch_tiles_baseline_by_n"] = {str(k): v for k, v in runs.items()}
+        res["torch_tiles_baseline_by_config"] = runs
 
     # memory (fresh process)
     pk = subprocess_json(_SUB_PEAK.format(root=str(ROOT), n=N1M, W=1242, H=375))

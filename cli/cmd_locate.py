@@ -51,6 +51,8 @@ def _config(preset: str, **overrides):
 @click.argument("query", type=click.Path(path_type=Path), required=False)
 @click.option("--preset", default="default", type=click.Choice(["default", "fast", "accurate"]))
 @click.option("--features", default=None, help="Feature pipeline (extractor+matcher); default from the preset.")
+@click.option("--fallback", default=None,
+              help="Pipelines tried in turn when --features fails, e.g. xfeat+lighterglue (anchor features needed).")
 @click.option("--topk", type=int, default=None, help="Anchors retrieved and verified.")
 @click.option("--prior", default=None, help="Prior position x,y,z[,radius_m] in the map frame.")
 @click.option("--prior-pose", type=click.Path(exists=True, path_type=Path), default=None,
@@ -65,13 +67,13 @@ def _config(preset: str, **overrides):
 @click.option("-o", "--out", type=click.Path(path_type=Path), default=None,
               help="Also write the result JSON here (with --sequence: the output folder).")
 @verbosity
-def locate_cmd(map_dir, query, preset, features, topk, prior, prior_pose, intrinsics, max_iters, tol_cm,
+def locate_cmd(map_dir, query, preset, features, fallback, topk, prior, prior_pose, intrinsics, max_iters, tol_cm,
                weights, sequence, out):
     """Localize one image against MAP: pose as JSON on stdout, exit 3 if not localized."""
     from gsmap.io.atomic import atomic_write_json
     from gsmap.reloc.locate import locate
 
-    cfg = _config(preset, features=features, topk=topk, max_iters=max_iters, tol_cm=tol_cm,
+    cfg = _config(preset, features=features, fallback=fallback, topk=topk, max_iters=max_iters, tol_cm=tol_cm,
                   weights=str(weights) if weights else None)
     K = _intrinsics(intrinsics)
     prior_v = _floats(prior, (3, 4), "--prior")
@@ -106,6 +108,7 @@ def locate_cmd(map_dir, query, preset, features, topk, prior, prior_pose, intrin
 @click.argument("queries", type=click.Path(path_type=Path))
 @click.option("--features", default=None, help="Comma-separated pipelines to compare, e.g. sift+nn,aliked+lightglue.")
 @click.option("--preset", default="default", type=click.Choice(["default", "fast", "accurate"]))
+@click.option("--fallback", default=None, help="Pipelines tried in turn when a query fails (see `locate`).")
 @click.option("--method", default="gsmap", type=click.Choice(["gsmap", "single-shot", "sfm"]),
               help="gsmap: full render-and-refine; single-shot: stop after the first PnP; "
                    "sfm: hloc-style baseline against a triangulated model (--points).")
@@ -115,12 +118,12 @@ def locate_cmd(map_dir, query, preset, features, topk, prior, prior_pose, intrin
 @click.option("-o", "--out", type=click.Path(path_type=Path), default=None, help="Output folder (default MAP/eval).")
 @click.option("--weights", type=click.Path(path_type=Path), default=None)
 @verbosity
-def eval_cmd(map_dir, queries, features, preset, method, points_dir, limit, out, weights):
+def eval_cmd(map_dir, queries, features, preset, fallback, method, points_dir, limit, out, weights):
     """Localize a folder of queries with ground truth (poses.txt); metrics, report and plots."""
     from gsmap import progress
     from gsmap.reloc.evaluate import evaluate, format_table
 
-    base = _config(preset, weights=str(weights) if weights else None)
+    base = _config(preset, fallback=fallback, weights=str(weights) if weights else None)
     names = [s.strip() for s in features.split(",")] if features else [base.features]
     configs = {n: base.replace(features=n) for n in names}
     metrics = evaluate(map_dir, queries, out or map_dir / "eval", configs=configs, method=method, limit=limit,

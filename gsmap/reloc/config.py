@@ -9,6 +9,7 @@ from gsmap.config import Config
 @dataclass(frozen=True)
 class LocateConfig(Config):
     features: str = "sift+nn"          # pipeline from gsmap.features (extractor+matcher)
+    fallback: str = ""                 # comma-separated pipelines tried in turn when `features` fails
     max_keypoints: int = 4096
     topk: int = 5                      # retrieved anchors verified by matching + PnP
     rerank: bool = True                # VLAD shortlist re-ranked by geometric verification (gsmap.anchors.rerank)

@@ -8,7 +8,9 @@ The loop of design §7 / the paper's Algorithm 3:
      lift with the rendered depth, PnP again; repeat until the pose moves by at
      most `tol_cm` and `tol_deg`, or `max_iters`;
   5. refuse (status "failed" with the reason) when the evidence is weak:
-     too few or poorly spread inliers, large covariance, or an unstable loop.
+     too few or poorly spread inliers, large covariance, or an unstable loop;
+  6. when the config names fallback pipelines, a failed query is tried again with
+     each in turn (their anchor features must be baked); every attempt is reported.
 
 A `LocateSession` holds the map, anchor library and networks, so a warm
 process (eval, --sequence) pays the loading once.
@@ -87,6 +89,15 @@ class _Estimate:
     reason: str | None = None
 
 
+@dataclass(frozen=True)
+class _Pipeline:
+    """One feature pipeline of a session: its registry name, extractor and matcher."""
+
+    name: str
+    extractor: Any
+    matcher: Any
+
+
 @dataclass
 class _Timer:
     ms: dict[str, float] = field(default_factory=dict)
@@ -142,16 +153,24 @@ class LocateSession:
         self.map = load_map(self.map_dir)
         self.library = AnchorLibrary.load(self.map_dir)
         weights = Path(self.config.weights) if self.config.weights else None
-        self.extractor, self.matcher = get_pipeline(
-            self.config.features, weights=weights, max_keypoints=self.config.max_keypoints
-        )
+        names = [self.config.features] + [n.strip() for n in self.config.fallback.split(",") if n.strip()]
+        self.pipelines = [_Pipeline(n, *get_pipeline(n, weights=weights, max_keypoints=self.config.max_keypoints))
+                          for n in names]
+        for pl in self.pipelines[1:]:  # a fallback without baked anchor features cannot verify anything
+            if pl.extractor.name not in self.library.extractors:
+                raise InputError(f"fallback pipeline {pl.name!r} needs {pl.extractor.name!r} anchor features, but "
+                                 f"the anchor library has only {', '.join(self.library.extractors)}",
+                                 self.map_dir / "anchors",
+                                 hint=f"run `gsmap bake-anchors {self.map_dir} --features "
+                                      f"{','.join(self.library.extractors + [pl.extractor.name])}`")
+        self.extractor, self.matcher = self.pipelines[0].extractor, self.pipelines[0].matcher
         cam = self.map.manifest["camera"]
         self.K_map = np.array(cam["K"], dtype=np.float64)
         self.size_map = (int(cam["width"]), int(cam["height"]))
         self.load_ms = (time.perf_counter() - t0) * 1000.0
 
     # -- pieces -----------------------------------------------------------------
-    def _solve(self, fq, fr, depth: np.ndarray, K_r: np.ndarray, T_world_cam_r: np.ndarray,
+    def _solve(self, pl: _Pipeline, fq, fr, depth: np.ndarray, K_r: np.ndarray, T_world_cam_r: np.ndarray,
                K_q: np.ndarray, size_q: tuple[int, int], timer: _Timer,
                init_T_cam_world: np.ndarray | None = None) -> _Estimate:
         """Match query features `fq` to reference features `fr` (anchor or render), lift
@@ -161,7 +180,7 @@ class LocateSession:
 
         cfg = self.config
         t0 = time.perf_counter()
-        m = self.matcher.match(fq, fr)
+        m = pl.matcher.match(fq, fr)
         timer.add("match", t0)
         est = _Estimate(None, matches=len(m.idx0))
         if len(m.idx0) < cfg.min_inliers:
@@ -221,20 +240,33 @@ class LocateSession:
                prior_radius: float | None = None, query_name: str = "query") -> dict[str, Any]:
         """Localize one image [H,W,3] float32 RGB in [0,1]. Returns the result dict
         (schemas/locate_result.schema.json); status "failed" says why."""
-        cfg = self.config
         timer = _Timer()
         t_start = time.perf_counter()
         K, size_q = query_camera(image, K, self.K_map, self.size_map)
-        result = empty_result(query_name, K, size_q, cfg.features)
+        attempts = []
+        for pl in self.pipelines:
+            result = empty_result(query_name, K, size_q, pl.name)
+            reason = self._attempt(pl, image, K, size_q, prior_xyz, prior_radius, result, timer)
+            attempts.append({"features": pl.name, "status": "failed" if reason else "localized", "reason": reason})
+            if reason is None:
+                break
+        if len(self.pipelines) > 1:
+            result["attempts"] = attempts
+        return self._finish(result, timer, t_start, reason=reason)
 
+    def _attempt(self, pl: _Pipeline, image: np.ndarray, K: np.ndarray, size_q: tuple[int, int],
+                 prior_xyz: np.ndarray | None, prior_radius: float | None, result: dict[str, Any],
+                 timer: _Timer) -> str | None:
+        """Steps 1-5 with one pipeline, filling `result`; returns why it failed (None = localized)."""
+        cfg = self.config
         t0 = time.perf_counter()
-        fq = self.extractor.extract(image)
+        fq = pl.extractor.extract(image)
         timer.add("extract", t0)
         if len(fq.keypoints) < cfg.min_inliers:
-            return self._finish(result, timer, t_start, reason=f"only {len(fq.keypoints)} keypoints in the query")
+            return f"only {len(fq.keypoints)} keypoints in the query"
 
         t0 = time.perf_counter()
-        ex = self.extractor.name if self.extractor.name in self.library.extractors else None
+        ex = pl.extractor.name if pl.extractor.name in self.library.extractors else None
         gd = self.library.global_descriptor(fq, extractor=ex)
         # Re-ranking by geometric verification needs the anchors' cached features of
         # this extractor (gsmap.anchors.rerank); without them, the VLAD order.
@@ -243,7 +275,7 @@ class LocateSession:
                                       query_features=fq if rerank else None, K=K if rerank else None)
         timer.add("retrieval", t0)
         if not cands:
-            return self._finish(result, timer, t_start, reason="no anchor within the prior radius")
+            return "no anchor within the prior radius"
 
         # Verify candidates: the one with most PnP inliers wins.
         best: _Estimate | None = None
@@ -251,10 +283,10 @@ class LocateSession:
         for idx, score in cands:
             a = self.library.anchors[idx]
             t0 = time.perf_counter()
-            fa = self.library.features(self.extractor.name, a.name)
+            fa = self.library.features(pl.extractor.name, a.name)
             depth_a = self.library.depth(a.name)
             timer.add("load_anchor", t0)
-            est = self._solve(fq, fa, depth_a, np.asarray(a.K), np.asarray(a.T_world_cam), K, size_q, timer)
+            est = self._solve(pl, fq, fa, depth_a, np.asarray(a.K), np.asarray(a.T_world_cam), K, size_q, timer)
             result["retrieved"].append({"anchor": a.name, "score": float(score), "matches": est.matches,
                                         "inliers": est.inliers, "note": est.reason})
             if est.T_cam_world is not None and (best is None or est.inliers > best.inliers):
@@ -263,8 +295,7 @@ class LocateSession:
                 break
         if best is None:
             notes = sorted({r["note"] or "no pose" for r in result["retrieved"]})
-            return self._finish(result, timer, t_start,
-                                reason=f"no retrieved anchor gave a pose ({'; '.join(notes)[:240]})")
+            return f"no retrieved anchor gave a pose ({'; '.join(notes)[:240]})"
         result["iterations"].append(self._row(0, f"anchor:{best_anchor}", best, None))
 
         # Render-and-refine.
@@ -274,9 +305,9 @@ class LocateSession:
         for it in range(1, cfg.max_iters + 1):
             rgb, depth, K_r = self._render(T, K, size_q, timer)
             t0 = time.perf_counter()
-            fr = self.extractor.extract(rgb)
+            fr = pl.extractor.extract(rgb)
             timer.add("extract", t0)
-            est = self._solve(fq, fr, depth, K_r, invert_T(T), K, size_q, timer, init_T_cam_world=T)
+            est = self._solve(pl, fq, fr, depth, K_r, invert_T(T), K, size_q, timer, init_T_cam_world=T)
             if est.T_cam_world is None:
                 result["iterations"].append(self._row(it, "render", est, None))
                 break  # keep what the earlier iterations found; it is checked below
@@ -307,7 +338,7 @@ class LocateSession:
             reason = self._check(current, size_q)
         result["converged"] = converged
         if reason is not None:
-            return self._finish(result, timer, t_start, reason=reason)
+            return reason
         T_world_cam = invert_T(T)
         result.update({
             "status": "localized",
@@ -319,7 +350,7 @@ class LocateSession:
             "covariance": current.covariance.tolist() if current.covariance is not None else None,
             "position_std_m": camera_centre_std(T, current.covariance),
         })
-        return self._finish(result, timer, t_start, reason=None)
+        return None
 
     @staticmethod
     def _row(it: int, source: str, est: _Estimate, delta: tuple[float, float] | None) -> dict[str, Any]:

@@ -10,7 +10,7 @@ import pytest
 
 from gsmap.geometry import invert_T, make_T
 from gsmap.reloc.config import LocateConfig
-from gsmap.reloc.locate import LocateSession, _Estimate
+from gsmap.reloc.locate import LocateSession, _Estimate, _Pipeline
 
 ROOT = Path(__file__).resolve().parents[2]
 SCHEMA = json.loads((ROOT / "schemas" / "locate_result.schema.json").read_text())
@@ -39,10 +39,16 @@ class ScriptedSession(LocateSession):
         self.retrieve_calls = []
         kp = np.random.default_rng(0).uniform([0, 0], [W, H], size=(500, 2)).astype(np.float32)
         feats = SimpleNamespace(keypoints=kp)
-        self.extractor = SimpleNamespace(name="fake", extract=lambda img: feats)
+        self.extracted = []  # names of the pipelines whose extractor ran on the query
+
+        def extractor(name):
+            return SimpleNamespace(name=name, extract=lambda img: self.extracted.append(name) or feats)
+
+        names = [self.config.features] + [n for n in self.config.fallback.split(",") if n]
+        self.pipelines = [_Pipeline(n, extractor(n), None) for n in names]
         anchor = SimpleNamespace(name="a0", K=K, T_world_cam=np.eye(4))
         self.library = SimpleNamespace(
-            anchors=[anchor], extractors=["fake"], global_descriptor=lambda f, extractor=None: np.zeros(4),
+            anchors=[anchor], extractors=names, global_descriptor=lambda f, extractor=None: np.zeros(4),
             retrieve=self._retrieve,
             features=lambda ex, name: feats, depth=lambda name: np.ones((H, W), np.float32))
         self.K_map, self.size_map = K, (W, H)
@@ -122,3 +128,29 @@ def test_retrieval_is_reranked_with_the_query_features_unless_turned_off():
     assert call["query_features"] is not None and call["K"] is not None
     s, res = run([good(0.0), good(0.0)], rerank=False)
     assert s.retrieve_calls[0] == {"query_features": None, "K": None}
+
+
+def test_fallback_pipeline_runs_only_when_the_first_fails():
+    weak = _Estimate(None, matches=12, reason="only 12 matches")
+    s, res = run([weak, good(0.10), good(0.1004)], features="first", fallback="second")
+    assert res["status"] == "localized" and res["features"] == "second"
+    assert [a["features"] for a in res["attempts"]] == ["first", "second"]
+    assert res["attempts"][0]["status"] == "failed" and "only 12 matches" in res["attempts"][0]["reason"]
+    assert res["attempts"][1] == {"features": "second", "status": "localized", "reason": None}
+    assert s.extracted == ["first", "second", "second"]  # the query twice, then one render (converged)
+    # the reported rows are the fallback's own
+    assert res["iterations"][0]["source"] == "anchor:a0" and res["retrieved"][0]["matches"] == 300
+
+    s, res = run([good(0.10), good(0.1004)], features="first", fallback="second")
+    assert res["status"] == "localized" and res["features"] == "first"
+    assert [a["features"] for a in res["attempts"]] == ["first"] and "second" not in s.extracted
+
+
+def test_every_pipeline_failing_reports_the_last_reason_and_all_attempts():
+    weak = _Estimate(None, matches=12, reason="only 12 matches")
+    s, res = run([weak, _Estimate(None, matches=5, reason="only 5 matches")], features="first", fallback="second")
+    assert res["status"] == "failed" and res["T_world_cam"] is None
+    assert "only 5 matches" in res["reason"]
+    assert [a["status"] for a in res["attempts"]] == ["failed", "failed"]
+    _, res = run([weak])
+    assert res["status"] == "failed" and "attempts" not in res   # no fallback configured: the plain result
