@@ -91,7 +91,8 @@ def main() -> dict:
             build_map(drive, map_dir, resolve(BUILD_PRESETS, build_preset, iters=iters, **build_kw), overwrite=True)
         t_build = time.perf_counter() - t0
         t0 = time.perf_counter()
-        bake_anchors(map_dir, resolve(ANCHOR_PRESETS, "default"))
+        pipelines = tuple(dict.fromkeys([loc.features, *configs]))   # every compared pipeline's anchor features
+        bake_anchors(map_dir, resolve(ANCHOR_PRESETS, "default", features=pipelines))
         t_bake = time.perf_counter() - t0
         m = evaluate(map_dir, queries, args.work / f"eval_{name}", configs=configs)
         m["build_s"], m["bake_s"] = t_build, t_bake

@@ -156,9 +156,9 @@ class LocateSession:
         names = [self.config.features] + [n.strip() for n in self.config.fallback.split(",") if n.strip()]
         self.pipelines = [_Pipeline(n, *get_pipeline(n, weights=weights, max_keypoints=self.config.max_keypoints))
                           for n in names]
-        for pl in self.pipelines[1:]:  # a fallback without baked anchor features cannot verify anything
+        for pl in self.pipelines:  # without the anchors' features of its extractor nothing can be verified
             if pl.extractor.name not in self.library.extractors:
-                raise InputError(f"fallback pipeline {pl.name!r} needs {pl.extractor.name!r} anchor features, but "
+                raise InputError(f"pipeline {pl.name!r} needs {pl.extractor.name!r} anchor features, but "
                                  f"the anchor library has only {', '.join(self.library.extractors)}",
                                  self.map_dir / "anchors",
                                  hint=f"run `gsmap bake-anchors {self.map_dir} --features "

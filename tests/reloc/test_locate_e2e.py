@@ -142,12 +142,13 @@ def test_sequence_tracks_and_writes_kitti_and_tum_trajectories_past_a_bad_frame(
     np.testing.assert_allclose(kitti[:, :, 3], [np.array(r["T_world_cam"])[:3, 3] for r in ok], atol=1e-6)
 
 
-def test_fallback_without_baked_anchor_features_is_refused_with_the_command_to_fix_it(corridor_map):
+def test_pipeline_without_baked_anchor_features_is_refused_with_the_command_to_fix_it(corridor_map):
     from gsmap.errors import InputError
     from gsmap.reloc.config import LocateConfig
     from gsmap.reloc.locate import LocateSession
 
-    with pytest.raises(InputError) as e:
-        LocateSession(corridor_map, LocateConfig(fallback="orb+bf"))
-    assert "'orb+bf' needs 'orb' anchor features" in str(e.value)
-    assert "--features sift,orb" in e.value.hint
+    for cfg in (LocateConfig(fallback="orb+bf"), LocateConfig(features="orb+bf")):
+        with pytest.raises(InputError) as e:
+            LocateSession(corridor_map, cfg)
+        assert "pipeline 'orb+bf' needs 'orb' anchor features" in str(e.value)
+        assert "--features sift,orb" in e.value.hint
