@@ -23,7 +23,7 @@ class AnchorConfig(Config):
     alpha_threshold: float = 0.5                # depth is +inf where accumulated opacity is below this
     backend: str = "auto"                       # renderer backend: auto (cuda if present, else cpu), cpu, cuda
     # features: pipelines of gsmap.features; the extractor part names the file
-    features: tuple[str, ...] = ("sift+nn",)
+    features: tuple[str, ...] = ("sift+nn", "xfeat+lighterglue")   # XFeat: locate's "auto" fallback
     max_keypoints: int = 4096
     # global descriptor
     descriptor: str = "vlad"                    # vlad (over the first pipeline's local features)

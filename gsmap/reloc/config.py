@@ -9,7 +9,11 @@ from gsmap.config import Config
 @dataclass(frozen=True)
 class LocateConfig(Config):
     features: str = "sift+nn"          # pipeline from gsmap.features (extractor+matcher)
-    fallback: str = ""                 # comma-separated pipelines tried in turn when `features` fails
+    # Pipelines tried in turn when `features` fails (comma-separated; each needs its anchor
+    # features baked). "auto": xfeat+lighterglue when the library has XFeat features, which
+    # is what sparse-textured scenes need (the highway: SIFT finds ~100 keypoints per
+    # image and fails every query, XFeat matches ~700); "" = none.
+    fallback: str = "auto"
     max_keypoints: int = 4096
     topk: int = 5                      # retrieved anchors verified by matching + PnP
     rerank: bool = True                # VLAD shortlist re-ranked by geometric verification (gsmap.anchors.rerank)
@@ -19,6 +23,10 @@ class LocateConfig(Config):
     tol_deg: float = 0.05              # ... and this angle
     ransac_px: float = 3.0             # RANSAC reprojection threshold (pixels)
     lift_window_px: int = 3            # depth lookup window for 2D->3D lifting
+    refine_search_px: int = 3          # render<->query matches re-measured by NCC within this radius (0 = off)
+    refine_patch_px: int = 5           # NCC patch half size: (2 * 5 + 1)^2 pixels
+    refine_min_ncc: float = 0.6        # matches whose NCC peak is lower are dropped
+    refine_min_kept: float = 0.2       # fewer refined matches than this fraction: keep the unrefined ones
     min_inliers: int = 30              # fewer -> failed
     min_inlier_ratio: float = 0.15     # inliers / lifted matches below this -> failed
     min_spread: float = 0.08           # inlier bounding-box area / image area below this -> failed

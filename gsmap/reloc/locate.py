@@ -29,6 +29,7 @@ from gsmap.geometry import invert_T, rotation_angle, rotmat_to_quat, scale_intri
 from gsmap.reloc.config import LocateConfig
 
 SCHEMA_VERSION = 1
+AUTO_FALLBACK = "xfeat+lighterglue"   # LocateConfig.fallback = "auto"
 
 
 def keypoint_uniformity(keypoints: np.ndarray, width: int, height: int, grid: int = 4) -> float:
@@ -81,6 +82,7 @@ class _Estimate:
     T_cam_world: np.ndarray | None
     matches: int = 0
     lifted: int = 0
+    refined: int | None = None     # matches kept by the NCC re-measurement (render iterations)
     inliers: int = 0
     mean_confidence: float = 0.0
     uniformity: float = 0.0
@@ -153,7 +155,7 @@ class LocateSession:
         self.map = load_map(self.map_dir)
         self.library = AnchorLibrary.load(self.map_dir)
         weights = Path(self.config.weights) if self.config.weights else None
-        names = [self.config.features] + [n.strip() for n in self.config.fallback.split(",") if n.strip()]
+        names = [self.config.features] + self._fallback_names()
         self.pipelines = [_Pipeline(n, *get_pipeline(n, weights=weights, max_keypoints=self.config.max_keypoints))
                           for n in names]
         for pl in self.pipelines:  # without the anchors' features of its extractor nothing can be verified
@@ -169,15 +171,27 @@ class LocateSession:
         self.size_map = (int(cam["width"]), int(cam["height"]))
         self.load_ms = (time.perf_counter() - t0) * 1000.0
 
+    def _fallback_names(self) -> list[str]:
+        """The fallback pipelines of the config, "auto" resolved against the library."""
+        from gsmap.features.registry import resolve_name
+
+        fb = self.config.fallback.strip()
+        primary = resolve_name(self.config.features)
+        if fb == "auto":
+            names = [AUTO_FALLBACK] if "xfeat" in self.library.extractors else []
+        else:
+            names = [n.strip() for n in fb.split(",") if n.strip()]
+        return [n for n in dict.fromkeys(resolve_name(n) for n in names) if n != primary]
+
     # -- pieces -----------------------------------------------------------------
     def _solve(self, pl: _Pipeline, fq, fr, depth: np.ndarray, K_r: np.ndarray, T_world_cam_r: np.ndarray,
                K_q: np.ndarray, size_q: tuple[int, int], timer: _Timer,
-               init_T_cam_world: np.ndarray | None = None) -> _Estimate:
+               init_T_cam_world: np.ndarray | None = None,
+               grays: tuple[np.ndarray, np.ndarray] | None = None) -> _Estimate:
         """Match query features `fq` to reference features `fr` (anchor or render), lift
-        the reference keypoints with its depth, PnP for the query pose."""
-        from gsmap.reloc.lifting import lift_keypoints
-        from gsmap.reloc.pnp import estimate_pose_pnp
-
+        the reference keypoints with its depth, PnP for the query pose. With `grays`
+        (query, render) the render keypoints are first re-measured by NCC (refine.py)
+        and the refined matches used when enough are kept and they give a pose."""
         cfg = self.config
         t0 = time.perf_counter()
         m = pl.matcher.match(fq, fr)
@@ -187,12 +201,39 @@ class LocateSession:
             est.reason = f"only {len(m.idx0)} matches"
             return est
         est.mean_confidence = float(np.mean(m.confidence))
-        p3d, valid = lift_keypoints(fr.keypoints[m.idx1], depth, K_r, T_world_cam_r, window_px=cfg.lift_window_px)
+        kp_q, kp_r = fq.keypoints[m.idx0], fr.keypoints[m.idx1]
+        if grays is not None:
+            t0 = time.perf_counter()
+            kp_ref, ok = self._refine(grays, kp_q, kp_r)
+            est.refined = int(ok.sum())
+            timer.add("refine", t0)
+            # Where few matches have a well-defined correlation peak (blocky or edge-only
+            # texture), the detector's own positions are the better evidence.
+            if est.refined >= max(cfg.min_inliers, cfg.refine_min_kept * len(kp_q)):
+                refined = self._lift_and_pnp(est, kp_q[ok], kp_ref[ok], depth, K_r, T_world_cam_r, K_q, size_q,
+                                             timer, init_T_cam_world)
+                if refined.T_cam_world is not None:
+                    return refined
+        return self._lift_and_pnp(est, kp_q, kp_r, depth, K_r, T_world_cam_r, K_q, size_q, timer, init_T_cam_world)
+
+    def _lift_and_pnp(self, est: _Estimate, kp_q: np.ndarray, kp_r: np.ndarray, depth: np.ndarray,
+                      K_r: np.ndarray, T_world_cam_r: np.ndarray, K_q: np.ndarray, size_q: tuple[int, int],
+                      timer: _Timer, init_T_cam_world: np.ndarray | None) -> _Estimate:
+        """Lift matched reference keypoints kp_r [n,2] with `depth`, PnP against the query
+        keypoints kp_q [n,2]; a copy of `est` filled with the result."""
+        from dataclasses import replace
+
+        from gsmap.reloc.lifting import lift_keypoints
+        from gsmap.reloc.pnp import estimate_pose_pnp
+
+        cfg = self.config
+        est = replace(est)
+        p3d, valid = lift_keypoints(kp_r, depth, K_r, T_world_cam_r, window_px=cfg.lift_window_px)
         est.lifted = int(valid.sum())
         if est.lifted < cfg.min_inliers:
             est.reason = f"only {est.lifted} matches with valid map depth"
             return est
-        p2d = fq.keypoints[m.idx0][valid]
+        p2d = kp_q[valid]
         t0 = time.perf_counter()
         res = estimate_pose_pnp(p2d, p3d[valid], K_q, size_q[0], size_q[1], max_error_px=cfg.ransac_px,
                                 min_inliers=cfg.min_inliers, refine=True, init_T_cam_world=init_T_cam_world)
@@ -207,6 +248,26 @@ class LocateSession:
         est.uniformity = keypoint_uniformity(inl, *size_q)
         est.spread = inlier_spread(inl, *size_q)
         return est
+
+    def _refine(self, grays: tuple[np.ndarray, np.ndarray], kp_q: np.ndarray,
+                kp_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """NCC re-measurement of render keypoints kp_r [n,2] against query keypoints kp_q
+        [n,2] (refine.py); a render of another size than the query (render_scale) is
+        compared at the query's scale. Returns (kp_r [n,2], ok [n])."""
+        import cv2
+
+        from gsmap.reloc.refine import refine_matches_ncc
+
+        cfg = self.config
+        gray_q, gray_r = grays
+        (hq, wq), (hr, wr) = gray_q.shape, gray_r.shape
+        sx, sy = wq / wr, hq / hr
+        if (hq, wq) != (hr, wr):
+            gray_r = cv2.resize(gray_r, (wq, hq), interpolation=cv2.INTER_LINEAR)
+        kp_rq = (kp_r + 0.5) * [sx, sy] - 0.5                  # pixel centres at integers
+        ref, ok = refine_matches_ncc(gray_q, gray_r, kp_q, kp_rq, half=cfg.refine_patch_px,
+                                     search=cfg.refine_search_px, min_ncc=cfg.refine_min_ncc)
+        return (ref + 0.5) / [sx, sy] - 0.5, ok
 
     def _render(self, T_cam_world: np.ndarray, K_q: np.ndarray, size_q: tuple[int, int], timer: _Timer):
         from gsmap.anchors.render import render_static_rgbd
@@ -299,6 +360,9 @@ class LocateSession:
         result["iterations"].append(self._row(0, f"anchor:{best_anchor}", best, None))
 
         # Render-and-refine.
+        from gsmap.reloc.refine import to_gray
+
+        gray_q = to_gray(image) if cfg.refine_search_px > 0 else None
         T, current = best.T_cam_world, best
         converged = cfg.max_iters == 0   # single-shot: the anchor PnP is the answer
         refined: list[tuple[np.ndarray, _Estimate, tuple[float, float]]] = []
@@ -307,7 +371,8 @@ class LocateSession:
             t0 = time.perf_counter()
             fr = pl.extractor.extract(rgb)
             timer.add("extract", t0)
-            est = self._solve(pl, fq, fr, depth, K_r, invert_T(T), K, size_q, timer, init_T_cam_world=T)
+            est = self._solve(pl, fq, fr, depth, K_r, invert_T(T), K, size_q, timer, init_T_cam_world=T,
+                              grays=None if gray_q is None else (gray_q, to_gray(rgb)))
             if est.T_cam_world is None:
                 result["iterations"].append(self._row(it, "render", est, None))
                 break  # keep what the earlier iterations found; it is checked below
@@ -354,7 +419,7 @@ class LocateSession:
 
     @staticmethod
     def _row(it: int, source: str, est: _Estimate, delta: tuple[float, float] | None) -> dict[str, Any]:
-        return {"iter": it, "source": source, "matches": est.matches, "lifted": est.lifted,
+        return {"iter": it, "source": source, "matches": est.matches, "refined": est.refined, "lifted": est.lifted,
                 "inliers": est.inliers, "mean_confidence": round(est.mean_confidence, 4),
                 "uniformity": round(est.uniformity, 4), "spread": round(est.spread, 4),
                 "delta_t_m": None if delta is None else delta[0],

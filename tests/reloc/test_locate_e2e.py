@@ -152,3 +152,21 @@ def test_pipeline_without_baked_anchor_features_is_refused_with_the_command_to_f
             LocateSession(corridor_map, cfg)
         assert "pipeline 'orb+bf' needs 'orb' anchor features" in str(e.value)
         assert "--features sift,orb" in e.value.hint
+
+
+def test_auto_fallback_is_xfeat_when_its_anchor_features_are_baked(corridor_map, tmp_path):
+    import shutil
+
+    from gsmap.anchors import AnchorConfig, bake_anchors
+    from gsmap.reloc.config import LocateConfig
+    from gsmap.reloc.locate import LocateSession
+
+    names = lambda s: [p.name for p in s.pipelines]  # noqa: E731
+    assert names(LocateSession(corridor_map, LocateConfig())) == ["sift+nn", "xfeat+lighterglue"]
+    assert names(LocateSession(corridor_map, LocateConfig(fallback=""))) == ["sift+nn"]
+    assert names(LocateSession(corridor_map, LocateConfig(features="xfeat"))) == ["xfeat+lighterglue"]
+    sift_only = tmp_path / "MAP"
+    shutil.copytree(corridor_map, sift_only)
+    bake_anchors(sift_only, AnchorConfig(spacing=2.0, lateral=(-1.0, 0.0, 1.0), yaw=(0.0,), features=("sift+nn",),
+                                         overwrite=True))
+    assert names(LocateSession(sift_only, LocateConfig())) == ["sift+nn"]   # auto: nothing to fall back on

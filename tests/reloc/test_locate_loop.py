@@ -44,7 +44,7 @@ class ScriptedSession(LocateSession):
         def extractor(name):
             return SimpleNamespace(name=name, extract=lambda img: self.extracted.append(name) or feats)
 
-        names = [self.config.features] + [n for n in self.config.fallback.split(",") if n]
+        names = [self.config.features] + [n for n in self.config.fallback.split(",") if n and n != "auto"]
         self.pipelines = [_Pipeline(n, extractor(n), None) for n in names]
         anchor = SimpleNamespace(name="a0", K=K, T_world_cam=np.eye(4))
         self.library = SimpleNamespace(
