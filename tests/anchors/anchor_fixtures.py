@@ -11,7 +11,7 @@ W, H = 160, 64
 K = np.array([[80.0, 0.0, 79.5], [0.0, 80.0, 31.5], [0.0, 0.0, 1.0]])
 
 
-def corridor_gaussians(seed: int = 0, length: float = 40.0):
+def corridor_gaussians(seed: int = 0, length: float = 40.0, cell_m: float = 1.0):
     rng = np.random.default_rng(seed)
     pts, flat = [], []  # flat: index of the surface normal axis (Gaussians are thin discs)
     step = 0.25
@@ -29,7 +29,7 @@ def corridor_gaussians(seed: int = 0, length: float = 40.0):
     P = np.concatenate(pts)
     normal_axis = np.concatenate(flat)
     # blocky random texture: colour per 1 m cell, plus per-Gaussian noise
-    cell = np.floor(P / 1.0).astype(np.int64)
+    cell = np.floor(P / cell_m).astype(np.int64)
     h = (cell[:, 0] * 73856093 ^ cell[:, 1] * 19349663 ^ cell[:, 2] * 83492791) % 9973
     base = np.stack([(h % 7) / 6.0, (h % 11) / 10.0, (h % 5) / 4.0], 1)
     cols = np.clip(0.7 * base + 0.3 * rng.random(P.shape), 0, 1)
@@ -45,14 +45,14 @@ def corridor_gaussians(seed: int = 0, length: float = 40.0):
     }
 
 
-def make_map(map_dir, n_frames: int = 12, step: float = 1.0, seed: int = 0):
+def make_map(map_dir, n_frames: int = 12, step: float = 1.0, seed: int = 0, cell_m: float = 1.0):
     from gsmap.io.map_store import NodeData, new_manifest, save_map
 
     traj = [make_T(np.eye(3), [0.0, 0.0, i * step]) for i in range(n_frames)]
     sky = torch.zeros(6, 4, 4, 3)
     sky[..., 2] = 0.9  # blue sky
     sky[..., 1] = 0.6
-    nodes = [NodeData("background", "background", corridor_gaussians(seed)), NodeData("sky", "sky", {"cubemap": sky})]
+    nodes = [NodeData("background", "background", corridor_gaussians(seed, cell_m=cell_m)), NodeData("sky", "sky", {"cubemap": sky})]
     manifest = new_manifest(
         source={"path": "/nonexistent/drive", "layout": "raw", "frames_used": list(range(n_frames)), "holdout": []},
         camera={"K": K.tolist(), "width": W, "height": H},

@@ -15,8 +15,9 @@ from gsmap.io.schema import validate
 
 from anchor_fixtures import H, K, W, make_map
 
+# SIFT only (the default also bakes XFeat, covered by tests/reloc/test_locate_e2e.py)
 CFG = AnchorConfig(spacing=4.0, max_yaw=15.0, lateral=(-1.0, 0.0, 1.0), yaw=(0.0, 10.0), backend="cpu",
-                   vlad_k=8, max_keypoints=512)
+                   vlad_k=8, max_keypoints=512, features=("sift+nn",))
 
 
 @pytest.fixture(scope="module")

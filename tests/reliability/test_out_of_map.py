@@ -1,11 +1,16 @@
 """Out-of-map and adversarial queries (issue 8), against the corridor map, where
 views rendered from the map itself do localize (the control below, so a
-`failed` means something): the same corridor with another texture (another
-seed), the map's own views mirrored left-right, frames and queries of a highway
-drive (another preset) and of a town street, and the real KITTI fixture images.
-None was taken in this map, so every `localized` answer is a false positive: at
-least 99% must fail, and none may localize. Queries from drives are given their
-own camera's K (as `--intrinsics` would)."""
+`failed` means something): a corridor with another texture (another seed and
+another block size), the map's own views mirrored left-right, frames and queries
+of a highway drive (another preset) and of a town street, and the real KITTI
+fixture images. None was taken in this map, so every `localized` answer is a
+false positive: at least 99% must fail, and none may localize. Queries from drives
+are given their own camera's K (as `--intrinsics` would).
+
+A corridor with the map's geometry and block grid but other block colours is
+another case: its walls' block edges are the map's own edges, so a pipeline that
+matches structure (XFeat, the default fallback) may localize it, and then only
+the true pose is acceptable (a repainted street is still the street)."""
 from __future__ import annotations
 
 import json
@@ -81,12 +86,12 @@ def test_control_views_of_the_map_localize(session, corridor_map):
 
 
 def test_other_texture_mirrored_other_preset_and_other_street_fail(session, corridor_map, tmp_path):
-    other = corridor.make_map(tmp_path / "OTHER", n_frames=16, seed=1)        # same corridor, other texture
+    other = corridor.make_map(tmp_path / "OTHER", n_frames=16, seed=1, cell_m=0.7)   # other texture and blocks
     retextured = [(render_corridor(other, T, scale=2) / np.float32(255.0), None) for T in POSES]
     mirrored = [(np.ascontiguousarray(render_corridor(corridor_map, T, scale=2)[:, ::-1]) / np.float32(255.0), None)
                 for T in POSES]
     summary = _run(session, {
-        "corridor, other texture (seed 1)": retextured,
+        "corridor, other texture (seed 1, 0.7 m blocks)": retextured,
         "own views mirrored": mirrored,
         "highway drive (other preset)": _drive_inputs(synth_drive(tmp_path / "hw", "highway", frames=12, queries=4)),
         "town drive (other scene)": _drive_inputs(synth_drive(tmp_path / "town", "town", seed=5, frames=12, queries=4)),
@@ -110,3 +115,15 @@ def test_real_kitti_images_fail(session, shared_data):
     summary = _run(session, {"real KITTI raw (image_02)": items})
     assert summary["real KITTI raw (image_02)"]["tried"] >= 20
     _check(summary)
+
+
+def test_repainted_corridor_fails_or_gives_the_true_pose(session, tmp_path):
+    repainted = corridor.make_map(tmp_path / "REPAINTED", n_frames=16, seed=1)   # same blocks, other colours
+    outcomes = []
+    for T in POSES:
+        res = session.locate(render_corridor(repainted, T, scale=2) / np.float32(255.0), query_name="repainted")
+        if res["status"] == "localized":
+            err = pose_error(np.array(res["T_world_cam"]), T)[0]
+            assert err < 0.10, f"repainted corridor localized {100 * err:.1f} cm from its true pose"
+        outcomes.append(res["status"])
+    print(f"repainted corridor: {outcomes.count('localized')} of {len(POSES)} localized (at the true pose)")

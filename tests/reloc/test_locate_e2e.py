@@ -151,7 +151,7 @@ def test_pipeline_without_baked_anchor_features_is_refused_with_the_command_to_f
         with pytest.raises(InputError) as e:
             LocateSession(corridor_map, cfg)
         assert "pipeline 'orb+bf' needs 'orb' anchor features" in str(e.value)
-        assert "--features sift,orb" in e.value.hint
+        assert "--features sift,xfeat,orb" in e.value.hint
 
 
 def test_auto_fallback_is_xfeat_when_its_anchor_features_are_baked(corridor_map, tmp_path):
