@@ -91,8 +91,9 @@ def main() -> dict:
             build_map(drive, map_dir, resolve(BUILD_PRESETS, build_preset, iters=iters, **build_kw), overwrite=True)
         t_build = time.perf_counter() - t0
         t0 = time.perf_counter()
-        pipelines = tuple(dict.fromkeys([loc.features, *configs]))   # every compared pipeline's anchor features
-        bake_anchors(map_dir, resolve(ANCHOR_PRESETS, "default", features=pipelines))
+        default_bake = resolve(ANCHOR_PRESETS, "default")
+        pipelines = tuple(dict.fromkeys([*default_bake.features, *(c.features for c in configs.values())]))
+        bake_anchors(map_dir, default_bake.replace(features=pipelines))   # every compared pipeline's features
         t_bake = time.perf_counter() - t0
         m = evaluate(map_dir, queries, args.work / f"eval_{name}", configs=configs)
         m["build_s"], m["bake_s"] = t_build, t_bake
@@ -106,11 +107,12 @@ def main() -> dict:
                        progress=False)
         drive = day / "2011_09_26_drive_0001_sync"
         compare = preset == "town" or args.compare_all
-        configs = {n: loc.replace(features=n) for n in args.features.split(",")} if compare else \
-            {loc.features: loc}
+        # "default": the locate defaults (sift+nn, XFeat fallback); the others one pipeline each
+        configs = {"default": loc} | ({n: loc.replace(features=n, fallback="") for n in args.features.split(",")}
+                                      if compare else {})
         m = build_and_eval(preset, drive, drive / "queries", {"scale": 1.0}, configs)
         maps[preset] = args.work / f"map_{preset}"
-        s = m["methods"][loc.features]
+        s = m["methods"]["default"]
         result[preset] = pick(s) | {"build_s": m["build_s"], "bake_s": m["bake_s"]}
         if preset == "town":
             result["methods"] = {k: pick(v) for k, v in m["methods"].items()}
@@ -126,8 +128,8 @@ def main() -> dict:
             synthesize(other, resolve(SYNTH_PRESETS, first, frames=frames, scale=scale, seed=97), overwrite=True,
                        progress=False)
         m = evaluate(maps[first], other / "2011_09_26_drive_0001_sync" / "queries", args.work / "eval_outside",
-                     configs={loc.features: loc})
-        s = m["methods"][loc.features]
+                     configs={"default": loc})
+        s = m["methods"]["default"]
         result["out_of_map_failed_frac"] = s["failed_frac"]
         result["out_of_map_queries"] = s["queries"]
         result["out_of_map_localized"] = s["localized"]   # any out-of-map "localized" is a false positive
@@ -135,8 +137,8 @@ def main() -> dict:
     if not args.no_kitti and KITTI_TRAFFIC.is_dir():
         q = odd_frame_queries(KITTI_TRAFFIC, args.work / "kitti_traffic_queries")
         m = build_and_eval("kitti_traffic", KITTI_TRAFFIC, q, {"stride": 2, "holdout": 0, "scale": 0.5},
-                           {loc.features: loc})
-        s = m["methods"][loc.features]
+                           {"default": loc})
+        s = m["methods"]["default"]
         result["kitti_traffic"] = pick(s) | {"build_s": m["build_s"], "bake_s": m["bake_s"]}
 
     # Summary over every part stored (this run's and earlier merged ones).

@@ -413,12 +413,11 @@ def main(argv=None):
     res["fwdbwd_stages_621x188_50k"] = stage_breakdown(scenes[50_000], half, reps)
 
     # baseline: the same scene, the same loss, forward + backward, runs interleaved with ours.
-    # The headline is 50k Gaussians at KITTI's full 1242x375, the training step that the
-    # issue's 7-9 s figure for a plain PyTorch tile rasterizer describes; the half
-    # resolution rows are kept beside it (there the fixed per-call costs weigh more).
+    # The headline is 50k Gaussians at 621x188 (the 50k training step at the
+    # training resolution of the presets); 50k at full resolution and 300k beside it.
     if not args.no_baseline:
         runs = {}
-        configs = ((20_000, half),) if q else ((50_000, full), (50_000, half), (N300, half))
+        configs = ((20_000, half),) if q else ((50_000, half), (50_000, full), (N300, half))
         for nb, cb in configs:
             gb = scenes.get(nb) or driving_scene(nb, seed=0)
             key = f"{nb}_{cb.width}x{cb.height}"
