@@ -21,8 +21,9 @@ def table(d: dict) -> str:
     s = d.get("settings", {})
     out = [f"Settings: synthetic drives of {s.get('frames')} frames at scale {s.get('scale')}, maps built with "
            f"preset `{s.get('build_preset')}`" + (" (quick: 600 iterations)" if s.get("quick") else "") +
-           ", default anchors, `locate` preset `default` (sift+nn). Load average at start: "
-           f"{_load(d):.1f}.", "",
+           ", default anchors (SIFT and XFeat features), `locate` preset `default` (sift+nn, then "
+           "xfeat+lighterglue for a query SIFT cannot localize; render matches re-measured by NCC). "
+           f"Load average at start: {_load(d):.1f}.", "",
            "| set | queries | median t (cm) | median r (°) | mean t (cm) [paper] | RMSE t (cm) | recall 10 cm,1° | "
            "failed | s/query | iters |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name in ("town", "boulevard", "highway", "kitti_traffic"):
@@ -43,6 +44,19 @@ def table(d: dict) -> str:
                    f"{100 * d['out_of_map_failed_frac']:.0f}% of {d.get('out_of_map_queries')} reported `failed`. "
                    f"False positives (localized with error > 50 cm, or any out-of-map query localized) over all "
                    f"sets: {100 * d.get('false_positive_frac', 0):.1f}%.")
+    per_preset = {"town": d.get("methods", {})} | d.get("methods_by_preset", {})
+    if any(per_preset.values()):
+        out += ["", "Per pipeline (`default` is the row above; the others run one pipeline, no fallback):", "",
+                "| set | pipeline | failed | median t (cm) | mean t (cm) | median r (°) | recall 10 cm,1° | s/query |",
+                "|---|---|---|---|---|---|---|---|"]
+        for name, rows in per_preset.items():
+            for label, r in rows.items():
+                def h(k, n=2, r=r):
+                    v = r.get(k)
+                    return "–" if v is None else f"{v:.{n}f}"
+                out.append(f"| {name} | {label} | {100 * (r.get('failed_frac') or 0):.0f}% | {h('median_t_cm')} | "
+                           f"{h('mean_t_cm')} | {h('median_r_deg', 3)} | {100 * (r.get('recall_10cm_1deg') or 0):.0f}% | "
+                           f"{h('median_s_per_query')} |")
     if "stage_ms" in d:
         out += ["", "Median time per stage (ms per query, all stages and iterations summed) beside the paper's "
                 "Table 4 (RTX 4090: SuperPoint 10 ms and SuperGlue 30 ms per call, x25-45; render 6 ms and "

@@ -189,12 +189,20 @@ class LocateSession:
                init_T_cam_world: np.ndarray | None = None,
                grays: tuple[np.ndarray, np.ndarray] | None = None) -> _Estimate:
         """Match query features `fq` to reference features `fr` (anchor or render), lift
-        the reference keypoints with its depth, PnP for the query pose. With `grays`
-        (query, render) the render keypoints are first re-measured by NCC (refine.py)
-        and the refined matches used when enough are kept and they give a pose."""
+        the reference keypoints with its depth, PnP for the query pose. `grays` (query,
+        render) marks a render iteration: matching may be guided (guided.py), and the
+        render keypoints are re-measured by NCC (refine.py), the refined matches used
+        when enough are kept and they give a pose."""
         cfg = self.config
         t0 = time.perf_counter()
-        m = pl.matcher.match(fq, fr)
+        if grays is not None and cfg.render_match_radius_px > 0 and fq.descriptors.dtype != np.uint8:
+            from gsmap.reloc.guided import guided_match
+
+            (hq, wq), (hr, wr) = grays[0].shape, grays[1].shape
+            m = guided_match(fq, fr, cfg.render_match_radius_px, cfg.render_match_min_sim,
+                             scale_render_to_query=(wq / wr, hq / hr))
+        else:
+            m = pl.matcher.match(fq, fr)
         timer.add("match", t0)
         est = _Estimate(None, matches=len(m.idx0))
         if len(m.idx0) < cfg.min_inliers:
@@ -202,7 +210,7 @@ class LocateSession:
             return est
         est.mean_confidence = float(np.mean(m.confidence))
         kp_q, kp_r = fq.keypoints[m.idx0], fr.keypoints[m.idx1]
-        if grays is not None:
+        if grays is not None and cfg.refine_search_px > 0:
             t0 = time.perf_counter()
             kp_ref, ok = self._refine(grays, kp_q, kp_r)
             est.refined = int(ok.sum())
@@ -362,7 +370,7 @@ class LocateSession:
         # Render-and-refine.
         from gsmap.reloc.refine import to_gray
 
-        gray_q = to_gray(image) if cfg.refine_search_px > 0 else None
+        gray_q = to_gray(image)
         T, current = best.T_cam_world, best
         converged = cfg.max_iters == 0   # single-shot: the anchor PnP is the answer
         refined: list[tuple[np.ndarray, _Estimate, tuple[float, float]]] = []
@@ -372,7 +380,7 @@ class LocateSession:
             fr = pl.extractor.extract(rgb)
             timer.add("extract", t0)
             est = self._solve(pl, fq, fr, depth, K_r, invert_T(T), K, size_q, timer, init_T_cam_world=T,
-                              grays=None if gray_q is None else (gray_q, to_gray(rgb)))
+                              grays=(gray_q, to_gray(rgb)))
             if est.T_cam_world is None:
                 result["iterations"].append(self._row(it, "render", est, None))
                 break  # keep what the earlier iterations found; it is checked below
