@@ -91,14 +91,16 @@ def lidar_free(drive):
 
 
 def build_and_bake(drive, map_dir: Path, args, **over) -> dict:
-    """A fast-preset map (the bench/locate.py --quick settings) with anchors; reused when present."""
+    """A map of preset --build-preset (fast: the bench/locate.py --quick settings) with anchors;
+    reused when present."""
     from gsmap.anchors import PRESETS as ANCHOR_PRESETS, bake_anchors
     from gsmap.config import resolve
     from gsmap.train import PRESETS, build_map
 
     t0 = time.perf_counter()
     if not (map_dir / "map.json").is_file():
-        build_map(drive, map_dir, resolve(PRESETS, "fast", iters=args.iters, **over), overwrite=True, preset="fast")
+        build_map(drive, map_dir, resolve(PRESETS, args.build_preset, iters=args.iters or None, **over),
+                  overwrite=True, preset=args.build_preset)
     build_s = time.perf_counter() - t0
     bake_anchors(map_dir, resolve(ANCHOR_PRESETS, "default"))
     m = json.loads((map_dir / "metrics.json").read_text())
@@ -202,7 +204,10 @@ def main() -> None:
     ap.add_argument("--features", default="sift+nn")
     ap.add_argument("--synth-frames", type=int, default=24)
     ap.add_argument("--synth-scale", type=float, default=0.5)
-    ap.add_argument("--iters", type=int, default=600, help="build steps (bench/locate.py --quick uses 600)")
+    ap.add_argument("--iters", type=int, default=600,
+                    help="build steps (bench/locate.py --quick uses 600); 0 = the preset's own")
+    ap.add_argument("--build-preset", default="fast", choices=("fast", "default"),
+                    help="build preset of the maps built here (default: bench/locate.py's full run)")
     ap.add_argument("--gsmap", action="store_true", help="also the gsmap and single-shot rows (builds maps)")
     ap.add_argument("--lidar-free", default="odometry_s1,town",
                     help="sets that also get a LiDAR-free map from the triangulated points")
@@ -215,7 +220,7 @@ def main() -> None:
     from gsmap.kitti import read_drive
 
     sets = [s.strip() for s in args.sets.split(",") if s.strip()]
-    result: dict = {"features": args.features, "build": {"preset": "fast", "iters": args.iters},
+    result: dict = {"features": args.features, "build": {"preset": args.build_preset, "iters": args.iters or None},
                     "sets": {}}
     if args.out.is_file():
         # A run over some sets keeps the others' rows (each set says when it ran).
@@ -271,6 +276,8 @@ def main() -> None:
                 result["sets"][name] = {"status": "skipped", "why": "unknown set"}
             result["sets"][name]["ran"] = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                                            "load_avg": os.getloadavg()[0]}
+            result["sets"][name]["build"] = {"preset": args.build_preset, "iters": args.iters or None,
+                                             "synth_frames": args.synth_frames}
         except Exception as e:
             traceback.print_exc(file=sys.stderr)
             result["sets"][name] = {"status": "error", "why": f"{type(e).__name__}: {e}"[:300]}

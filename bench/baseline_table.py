@@ -38,13 +38,18 @@ def table(d: dict) -> str:
             out.append(f"| {name} | {method} | {map_txt} | {med} | {_f(r.get('mean_t_cm'), 2, ' cm')} | "
                        f"{100 * (r.get('recall_10cm_1deg') or 0):.0f}% | {100 * (r.get('failed_frac') or 0):.0f}% | "
                        f"{100 * (r.get('false_positive_frac') or 0):.0f}% | {_f(r.get('median_s_per_query'))} |")
-    out += ["", "Maps (fast preset, the bench/locate.py --quick settings) and their geometry against ground truth:", "",
-            "| set | map | init | Gaussians | held-out PSNR / SSIM | render depth err (median rel.) | anchor depth err | build s |",
-            "|---|---|---|---|---|---|---|---|"]
+    out += ["", "Maps and their geometry against ground truth (build preset per set: `fast` = the bench/locate.py "
+            "--quick settings, `default` = its full run):", "",
+            "| set | map | build | init | Gaussians | held-out PSNR / SSIM | render depth err (median rel.) | "
+            "anchor depth err | build s |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for name in ORDER:
-        for kind, m in (d.get("sets", {}).get(name, {}).get("maps") or {}).items():
+        s = d.get("sets", {}).get(name, {})
+        b = s.get("build") or d.get("build") or {}
+        btxt = f"{b.get('preset', '?')}" + (f", {b['iters']} steps" if b.get("iters") else "")
+        for kind, m in (s.get("maps") or {}).items():
             pct = lambda v: "–" if v is None else f"{100 * v:.1f}%"  # noqa: E731
-            out.append(f"| {name} | {kind.replace('_', '-')} | {m.get('init')} | {m.get('gaussians')} | "
+            out.append(f"| {name} | {kind.replace('_', '-')} | {btxt} | {m.get('init')} | {m.get('gaussians')} | "
                        f"{_f(m.get('heldout_psnr'), 2)} / {_f(m.get('heldout_ssim'), 3)} ({m.get('eval_set')}) | "
                        f"{pct(m.get('render_depth_vs_gt_median_rel'))} | {pct(m.get('anchor_depth_vs_gt_median_rel'))} | "
                        f"{'reused' if (m.get('build_s') or 0) < 1 else _f(m.get('build_s'), 0)} |")
