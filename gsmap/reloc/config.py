@@ -23,7 +23,7 @@ class LocateConfig(Config):
     tol_deg: float = 0.05              # ... and this angle
     ransac_px: float = 3.0             # RANSAC reprojection threshold (pixels)
     lift_window_px: int = 3            # depth lookup window for 2D->3D lifting
-    render_match_radius_px: float = 0.0  # > 0: render iterations match by guided mutual NN within this radius
+    render_match_radius_px: float = 0.0  # > 0: render iterations after the first match by guided mutual NN within this radius
     render_match_min_sim: float = 0.8  # ... and at least this descriptor cosine similarity
     refine_search_px: int = 3          # render<->query matches re-measured by NCC within this radius (0 = off)
     refine_patch_px: int = 5           # NCC patch half size: (2 * 5 + 1)^2 pixels

@@ -187,15 +187,15 @@ class LocateSession:
     def _solve(self, pl: _Pipeline, fq, fr, depth: np.ndarray, K_r: np.ndarray, T_world_cam_r: np.ndarray,
                K_q: np.ndarray, size_q: tuple[int, int], timer: _Timer,
                init_T_cam_world: np.ndarray | None = None,
-               grays: tuple[np.ndarray, np.ndarray] | None = None) -> _Estimate:
+               grays: tuple[np.ndarray, np.ndarray] | None = None, guided: bool = False) -> _Estimate:
         """Match query features `fq` to reference features `fr` (anchor or render), lift
         the reference keypoints with its depth, PnP for the query pose. `grays` (query,
-        render) marks a render iteration: matching may be guided (guided.py), and the
-        render keypoints are re-measured by NCC (refine.py), the refined matches used
-        when enough are kept and they give a pose."""
+        render) marks a render iteration: the render keypoints are re-measured by NCC
+        (refine.py), the refined matches used when enough are kept and they give a pose;
+        with `guided` the matching is guided by position (guided.py)."""
         cfg = self.config
         t0 = time.perf_counter()
-        if grays is not None and cfg.render_match_radius_px > 0 and fq.descriptors.dtype != np.uint8:
+        if guided and grays is not None and fq.descriptors.dtype != np.uint8:
             from gsmap.reloc.guided import guided_match
 
             (hq, wq), (hr, wr) = grays[0].shape, grays[1].shape
@@ -380,7 +380,9 @@ class LocateSession:
             fr = pl.extractor.extract(rgb)
             timer.add("extract", t0)
             est = self._solve(pl, fq, fr, depth, K_r, invert_T(T), K, size_q, timer, init_T_cam_world=T,
-                              grays=(gray_q, to_gray(rgb)))
+                              grays=(gray_q, to_gray(rgb)),
+                              # the first render may still be far off; later ones are close
+                              guided=it >= 2 and cfg.render_match_radius_px > 0)
             if est.T_cam_world is None:
                 result["iterations"].append(self._row(it, "render", est, None))
                 break  # keep what the earlier iterations found; it is checked below
