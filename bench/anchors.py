@@ -241,8 +241,9 @@ def retrieval_recall(lib, queries_dir: Path, pipeline: str, spacing: float, rera
             "vlad_failures": sum(not all(r["vlad"][k] for k in ("ok1", "ok5")) for r in rows)}
 
 
-def throughput(map_dir: Path, lib, pipeline: str, n: int = 8, full_size=(1242, 375)) -> dict:
-    """Anchors per second at KITTI's full resolution: render + features + the three files."""
+def throughput(map_dir: Path, lib, pipelines: tuple[str, ...], n: int = 8, full_size=(1242, 375)) -> dict:
+    """Anchors per second at KITTI's full resolution: render + the features of every
+    pipeline the bake extracts + the files."""
     import tempfile
 
     from gsmap.anchors.bake import _quantise, _write_alpha
@@ -258,7 +259,7 @@ def throughput(map_dir: Path, lib, pipeline: str, n: int = 8, full_size=(1242, 3
     m = load_map(map_dir)
     cam = m.manifest["camera"]
     K = scaled_intrinsics(np.asarray(cam["K"]), (cam["width"], cam["height"]), full_size)
-    extractor, _ = get_pipeline(pipeline, max_keypoints=4096)
+    extractors = [get_pipeline(p, max_keypoints=4096)[0] for p in pipelines]
     poses = [lib.anchors[i].T_world_cam for i in np.linspace(0, len(lib) - 1, n + 1).astype(int)]
     with tempfile.TemporaryDirectory() as td:
         td = Path(td)
@@ -274,12 +275,14 @@ def throughput(map_dir: Path, lib, pipeline: str, n: int = 8, full_size=(1242, 3
             write_depth_exr(td / f"{i}.exr", depth)
             _write_alpha(td / f"{i}_a.png", alpha)
             c = time.perf_counter()
-            write_staged(td / f"{i}.safetensors", extractor.extract(q))
+            for j, extractor in enumerate(extractors):
+                write_staged(td / f"{i}_{j}.safetensors", extractor.extract(q))
             t_render += b - a
             t_feat += time.perf_counter() - c
         dt = time.perf_counter() - t0
     return {"anchors_per_s": round(n / dt, 3), "full_res_render_ms": round(1000 * t_render / n, 1),
-            "full_res_features_ms": round(1000 * t_feat / n, 1), "full_res_size": list(full_size)}
+            "full_res_features_ms": round(1000 * t_feat / n, 1), "full_res_size": list(full_size),
+            "full_res_pipelines": list(pipelines)}
 
 
 def library_size(map_dir: Path, lib) -> dict:
@@ -295,7 +298,8 @@ def library_size(map_dir: Path, lib) -> dict:
             "image_size": [lib.anchors[0].width, lib.anchors[0].height]}
 
 
-def accuracy(map_dir: Path, cfg, *, overwrite: bool, bake: bool, work: Path, extra_queries: int, rerank_cfg) -> dict:
+def accuracy(map_dir: Path, cfg, *, overwrite: bool, bake: bool, work: Path, extra_queries: int, rerank_cfg,
+             also_pipelines: tuple[str, ...] = ()) -> dict:
     from gsmap.anchors.bake import bake_anchors
     from gsmap.anchors.store import AnchorLibrary
 
@@ -314,22 +318,35 @@ def accuracy(map_dir: Path, cfg, *, overwrite: bool, bake: bool, work: Path, ext
            "bake_anchors_per_s_map_res": round(len(lib) / bake_s, 3) if bake_s and overwrite else None}
     res.update(library_size(map_dir, lib))
     res.update(depth_error(lib, drive))
-    sets = {}
+    sets, dirs = {}, {}
     if (drive / "queries" / "queries.json").is_file():
+        dirs["drive"] = drive / "queries"
         sets["drive"] = retrieval_recall(lib, drive / "queries", pipeline, spacing, rerank_cfg)
         if extra_queries > sets["drive"]["queries"]:
             ext, why = extended_queries(work, drive, extra_queries)
             if ext is not None:
+                dirs[f"synth_q{extra_queries}"] = ext / "queries"
                 sets[f"synth_q{extra_queries}"] = retrieval_recall(lib, ext / "queries", pipeline, spacing, rerank_cfg)
             else:
                 res["extra_queries_skipped"] = why
                 print(f"{label}: no extra queries ({why})", file=sys.stderr, flush=True)
     if sets:
         res["query_sets"] = sets
-        big = max(sets.values(), key=lambda r: r["queries"])  # the extended set holds the drive's queries
+        big_key = max(sets, key=lambda k: sets[k]["queries"])  # the extended set holds the drive's queries
+        big = sets[big_key]
         for k in ("queries", "top1_recall", "top5_recall", "vlad_only", "global_ms", "rerank_ms", "rerank_p95_ms",
                   "global_cpu_ms", "rerank_cpu_ms", "rerank_cpu_p95_ms"):
             res[k] = big[k]
+        # the retrieval of locate's other pipelines (the XFeat fallback retrieves with its own features)
+        from gsmap.features.registry import resolve_name
+
+        for p in also_pipelines:
+            name = resolve_name(p)
+            if name == pipeline or name.split("+")[0] not in lib.extractors:
+                continue
+            r = retrieval_recall(lib, dirs[big_key], name, spacing, rerank_cfg)
+            res.setdefault("by_pipeline", {})[name] = {k: r[k] for k in ("queries", "top1_recall", "top5_recall",
+                                                                         "vlad_only", "global_ms", "rerank_ms")}
     return label, res
 
 
@@ -406,11 +423,12 @@ def main() -> None:
         per_map = {}
         for m in maps:
             label, r = accuracy(m, cfg, overwrite=not args.no_overwrite, bake=not args.no_bake, work=args.work,
-                                extra_queries=args.extra_queries, rerank_cfg=rerank_cfg)
+                                extra_queries=args.extra_queries, rerank_cfg=rerank_cfg,
+                                also_pipelines=tuple(cfg.features[1:]))
             if not args.no_throughput:
                 from gsmap.anchors.store import AnchorLibrary
 
-                r.update(throughput(m, AnchorLibrary.load(m), cfg.features[0]))
+                r.update(throughput(m, AnchorLibrary.load(m), tuple(cfg.features)))
             per_map[label] = r
             print(f"{label}: {json.dumps({k: v for k, v in r.items() if k != 'query_sets'})}", file=sys.stderr, flush=True)
         if per_map:
