@@ -371,6 +371,24 @@ def per_preset(per_map: dict) -> dict:
     return out
 
 
+def recall_by_pipeline(per_map: dict, first: str) -> dict:
+    """Worst-map recall of each pipeline's retrieval: `first` (the library's default
+    index, the top-level keys) and every pipeline of the maps' `by_pipeline`."""
+    from gsmap.features.registry import resolve_name
+
+    out: dict[str, dict] = {}
+    for r in per_map.values():
+        rows = {resolve_name(first): r} | r.get("by_pipeline", {})
+        for name, row in rows.items():
+            if row.get("top1_recall") is None:
+                continue
+            o = out.setdefault(name, {"top1_recall": 1.0, "top5_recall": 1.0, "maps": 0})
+            o["top1_recall"] = min(o["top1_recall"], row["top1_recall"])
+            o["top5_recall"] = min(o["top5_recall"], row["top5_recall"])
+            o["maps"] += 1
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--build", action="store_true", help="synthesize and build the maps that are missing")
@@ -443,6 +461,7 @@ def main() -> None:
                 result[k] = min(p[k] for p in presets.values()) if presets else None
             result["vlad_only"] = {k: min(p["vlad_only"][k] for p in presets.values()) if presets else None
                                    for k in ("top1_recall", "top5_recall")}
+            result["recall_by_pipeline"] = recall_by_pipeline(per_map, cfg.features[0])
             for k in ("global_ms", "rerank_ms", "rerank_p95_ms", "global_cpu_ms", "rerank_cpu_ms", "rerank_cpu_p95_ms"):
                 vals = [r[k] for r in per_map.values() if r.get(k) is not None]
                 result[f"query_{k}"] = max(vals) if vals else None
