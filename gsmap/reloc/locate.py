@@ -155,7 +155,9 @@ class LocateSession:
         self.map = load_map(self.map_dir)
         self.library = AnchorLibrary.load(self.map_dir)
         weights = Path(self.config.weights) if self.config.weights else None
-        names = [self.config.features] + self._fallback_names()
+        from gsmap.features.registry import resolve_name
+
+        names = [resolve_name(self.config.features)] + self._fallback_names()   # canonical names (no aliases)
         self.pipelines = [_Pipeline(n, *get_pipeline(n, weights=weights, max_keypoints=self.config.max_keypoints))
                           for n in names]
         for pl in self.pipelines:  # without the anchors' features of its extractor nothing can be verified

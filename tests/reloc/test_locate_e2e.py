@@ -155,8 +155,6 @@ def test_pipeline_without_baked_anchor_features_is_refused_with_the_command_to_f
 
 
 def test_auto_fallback_is_xfeat_when_its_anchor_features_are_baked(corridor_map, tmp_path):
-    import shutil
-
     from gsmap.anchors import AnchorConfig, bake_anchors
     from gsmap.reloc.config import LocateConfig
     from gsmap.reloc.locate import LocateSession
@@ -165,8 +163,6 @@ def test_auto_fallback_is_xfeat_when_its_anchor_features_are_baked(corridor_map,
     assert names(LocateSession(corridor_map, LocateConfig())) == ["sift+nn", "xfeat+lighterglue"]
     assert names(LocateSession(corridor_map, LocateConfig(fallback=""))) == ["sift+nn"]
     assert names(LocateSession(corridor_map, LocateConfig(features="xfeat"))) == ["xfeat+lighterglue"]
-    sift_only = tmp_path / "MAP"
-    shutil.copytree(corridor_map, sift_only)
-    bake_anchors(sift_only, AnchorConfig(spacing=2.0, lateral=(-1.0, 0.0, 1.0), yaw=(0.0,), features=("sift+nn",),
-                                         overwrite=True))
+    sift_only = corridor.make_map(tmp_path / "MAP", n_frames=6)
+    bake_anchors(sift_only, AnchorConfig(spacing=2.0, lateral=(0.0,), yaw=(0.0,), features=("sift+nn",)))
     assert names(LocateSession(sift_only, LocateConfig())) == ["sift+nn"]   # auto: nothing to fall back on
