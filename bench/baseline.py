@@ -226,6 +226,8 @@ def main() -> None:
         # A run over some sets keeps the others' rows (each set says when it ran).
         old = json.loads(args.out.read_text())
         result["sets"] = {k: v for k, v in old.get("sets", {}).items() if k not in sets}
+        for v in result["sets"].values():   # sets of runs before per-set build settings: the run's own
+            v.setdefault("build", old.get("build"))
     t_all = time.perf_counter()
     for name in sets:
         work = args.work / name
