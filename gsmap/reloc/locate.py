@@ -157,7 +157,8 @@ class LocateSession:
         weights = Path(self.config.weights) if self.config.weights else None
         from gsmap.features.registry import resolve_name
 
-        names = [resolve_name(self.config.features)] + self._fallback_names()   # canonical names (no aliases)
+        primary = resolve_name(self.config.features)   # canonical names (no aliases)
+        names = [primary] + self._fallback_names(primary)
         self.pipelines = [_Pipeline(n, *get_pipeline(n, weights=weights, max_keypoints=self.config.max_keypoints))
                           for n in names]
         for pl in self.pipelines:  # without the anchors' features of its extractor nothing can be verified
@@ -167,18 +168,17 @@ class LocateSession:
                                  self.map_dir / "anchors",
                                  hint=f"run `gsmap bake-anchors {self.map_dir} --features "
                                       f"{','.join(self.library.extractors + [pl.extractor.name])}`")
-        self.extractor, self.matcher = self.pipelines[0].extractor, self.pipelines[0].matcher
         cam = self.map.manifest["camera"]
         self.K_map = np.array(cam["K"], dtype=np.float64)
         self.size_map = (int(cam["width"]), int(cam["height"]))
         self.load_ms = (time.perf_counter() - t0) * 1000.0
 
-    def _fallback_names(self) -> list[str]:
-        """The fallback pipelines of the config, "auto" resolved against the library."""
+    def _fallback_names(self, primary: str) -> list[str]:
+        """The fallback pipelines of the config other than `primary`, "auto" resolved
+        against the library."""
         from gsmap.features.registry import resolve_name
 
         fb = self.config.fallback.strip()
-        primary = resolve_name(self.config.features)
         if fb == "auto":
             names = [AUTO_FALLBACK] if "xfeat" in self.library.extractors else []
         else:
