@@ -18,11 +18,29 @@ fi
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 PIP="$VENV/bin/python -m pip"
 $PIP install -q --upgrade pip >/dev/null 2>&1 || true
+
+# The registry connection can drop mid-download (a 64 MB wheel failed CI once): let pip retry and
+# resume, and retry the whole install a few times before giving up.
+PIP_NET_OPTS=(--retries 10)
+if $PIP install --help 2>/dev/null | grep -q -- --resume-retries; then
+  PIP_NET_OPTS+=(--resume-retries 30)
+fi
+pip_install() {
+  local try
+  for try in 1 2 3 4; do
+    $PIP install -q "${PIP_NET_OPTS[@]}" -c scripts/constraints.txt -c scripts/lock.txt "$@" && return 0
+    [ "$try" -lt 4 ] || break
+    echo "setup: pip install failed (try $try of 4, most likely the network); retrying in $((try * 20)) s" >&2
+    sleep $((try * 20))
+  done
+  echo "setup: pip install $* failed 4 times; check the connection to the package registry and re-run" >&2
+  return 1
+}
 # torch first, in one command with torchvision, so nothing later swaps it.
 if ! "$VENV/bin/python" -c "import torch, torchvision, sys; sys.exit(0 if torch.__version__.startswith('2.14.1') else 1)" 2>/dev/null; then
-  $PIP install -q -c scripts/constraints.txt torch==2.14.1 torchvision==0.29.1
+  pip_install torch==2.14.1 torchvision==0.29.1
 fi
-$PIP install -q -c scripts/constraints.txt -e ".[test]"
+pip_install -e ".[test]"
 "$VENV/bin/python" - <<'PY'
 import torch
 assert torch.__version__.startswith("2.14.1"), f"torch was swapped: {torch.__version__}"
