@@ -115,15 +115,51 @@ def object_points(drive: Drive, inst: Instance, frame_ids: list[int], images: di
     if len(xyz) > s.object_max_points:
         keep = rng.choice(len(xyz), s.object_max_points, replace=False)
         xyz, rgb = xyz[keep], rgb[keep]
-    n_fill = max(0, 400 - len(xyz))
+    if scans:
+        n_fill = max(0, 400 - len(xyz))
+    else:
+        # No LiDAR at all (a vision-only build): the box surface is all the geometry there is,
+        # so sample it densely (one point per 10 x 10 cm) for the photometric loss to shape.
+        area = 8 * (half[0] * half[1] + half[1] * half[2] + half[0] * half[2])
+        n_fill = int(np.clip(area / 0.01, 400, s.object_max_points))
     if n_fill:
-        # Points on the box surface: project uniform samples onto a random face.
-        p = rng.uniform(-1, 1, (n_fill, 3))
-        ax = rng.integers(0, 3, n_fill)
-        p[np.arange(n_fill), ax] = np.sign(p[np.arange(n_fill), ax] + 1e-9)
-        fill = p * half * 0.9
-        fc = np.full((n_fill, 3), rgb.mean(0) if len(rgb) else 0.5)
+        fill, fc = box_surface_points(drive, inst, frame_ids, images, n_fill, rng,
+                                      fallback=rgb.mean(0) if len(rgb) else np.full(3, 0.5))
         xyz, rgb = np.concatenate([xyz, fill]), np.concatenate([rgb, fc])
+    return xyz, rgb
+
+
+def box_surface_points(drive: Drive, inst: Instance, frame_ids: list[int], images: dict[int, np.ndarray], n: int,
+                       rng: np.random.Generator, fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """n points on the faces of the instance's box (shrunk to 0.9, in the box frame)
+    [n,3], each coloured [n,3] from the nearest training camera whose image it falls in
+    and whose side of the face it lies on; `fallback` for points no camera sees
+    (a grey box colours no better than a mean)."""
+    half = np.asarray(inst.size, dtype=np.float64) / 2
+    p = rng.uniform(-1, 1, (n, 3))
+    ax = rng.integers(0, 3, n)
+    sign = np.sign(p[np.arange(n), ax] + 1e-9)
+    p[np.arange(n), ax] = sign
+    xyz = p * half * 0.9
+    normal = np.zeros((n, 3))
+    normal[np.arange(n), ax] = sign
+    rgb = np.tile(np.asarray(fallback, dtype=np.float64), (n, 1))
+    best = np.full(n, np.inf)
+    for fi in frame_ids:
+        if fi not in inst.T_world_obj or fi not in images:
+            continue
+        T = inst.T_world_obj[fi]
+        pw = xyz @ T[:3, :3].T + T[:3, 3]
+        nw = normal @ T[:3, :3].T
+        T_world_cam = drive.frames[fi].T_world_cam
+        facing = ((T_world_cam[:3, 3] - pw) * nw).sum(1) > 0
+        uv, z = project(drive.K, invert_T(T_world_cam), pw)
+        ui, vi = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
+        ok = facing & (z > 0.3) & (ui >= 0) & (ui < drive.width) & (vi >= 0) & (vi < drive.height) & (z < best)
+        b = np.nonzero(ok)[0]
+        if len(b):
+            rgb[b] = images[fi][vi[b], ui[b]]
+            best[b] = z[b]
     return xyz, rgb
 
 
