@@ -464,9 +464,13 @@ def pack_sorted(vis, order, rows, radii, colors, colors_per_visible, ntx, nty, p
     n = order.shape[0]
     for j in prange(n):
         k = order[j]
-        i = vis[k]
-        perm[j] = i
+        perm[j] = vis[k]
         rank[k] = j
+    # Rows are read in index order and written at their rank: scattered stores overlap,
+    # gathered loads of 64-byte rows would each wait for memory.
+    for k in prange(n):
+        j = rank[k]
+        i = vis[k]
         for c in range(PK):
             pack[j, c] = rows[i, c]
         if colors_per_visible:

@@ -252,7 +252,7 @@ def rasterize_cpu(
         depth=depth_img,
         alpha=alpha,
         means2d=means2d,
-        radii=torch.from_numpy(fr.radii.max(axis=1)),
+        radii=torch.from_numpy(np.maximum(fr.radii[:, 0], fr.radii[:, 1])),
         depths=depths_t,
         info=dict(
             means2d=means2d_b,
