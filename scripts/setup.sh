@@ -15,7 +15,15 @@ if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then
   fi
 fi
 
-[ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
+if [ ! -x "$VENV/bin/python" ]; then
+  # torch with its CUDA libraries makes the environment about 7.5 GB; a full disk shows up
+  # in pip as a broken download, so say it first.
+  avail_kb=$(df -Pk . 2>/dev/null | awk 'NR == 2 {print $4}')
+  if [ -n "$avail_kb" ] && [ "$avail_kb" -lt 9000000 ]; then
+    echo "setup: only $((avail_kb / 1048576)) GB free in $(pwd); the environment needs about 8 GB: free some space first" >&2
+  fi
+  "$PY" -m venv "$VENV"
+fi
 PIP="$VENV/bin/python -m pip"
 $PIP install -q --upgrade pip >/dev/null 2>&1 || true
 
