@@ -192,6 +192,8 @@ def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init
                              "pass a point cloud with --init-points (e.g. from `gsmap triangulate`)")
         pts = fn(drive, frame_ids, init_s, boxes, images, sky, scans=scans) if mode == "lidar" else \
             fn(drive, frame_ids, init_s, boxes, images, sky)
+    if not drive.has_lidar and init_s.n_dense > 0 and images:
+        pts = with_dense_stereo(drive, frame_ids, init_s, pts, images, sky, boxes)
     planes = {}
     if not drive.has_lidar and init_s.n_ground > 0:
         from gsmap.scene.ground_prior import fit_camera_planes
@@ -206,6 +208,22 @@ def background_points(drive: Drive, frame_ids: list[int], s: GraphSettings, init
         return add_extra_points(drive, frame_ids, init_s, pts, images, sky,
                                 empty_space=lambda xyz: over_the_road(drive, planes, xyz))
     return add_extra_points(drive, frame_ids, init_s, pts, images, sky)
+
+
+def with_dense_stereo(drive: Drive, frame_ids: list[int], init_s: InitSettings, pts: InitPoints,
+                      images: dict[int, np.ndarray], sky: dict[int, np.ndarray] | None,
+                      boxes: dict[int, list[Box]]) -> InitPoints:
+    """pts plus plane-sweep stereo points of the training frames (gsmap.sfm.mvs): the
+    measured surfaces between the sparse triangulated points, for a drive without LiDAR."""
+    from gsmap.sfm.mvs import DenseStereoConfig, dense_stereo_points
+
+    cfg = DenseStereoConfig(max_points=init_s.n_dense, seed=init_s.seed)
+    xyz, rgb, stats = dense_stereo_points(drive, frame_ids, images, cfg, sky=sky, boxes=boxes,
+                                          box_margin=init_s.box_margin)
+    log.info("dense stereo: %d points from %d frames", stats["points"], stats["frames"])
+    if not len(xyz):
+        return pts
+    return InitPoints(np.concatenate([pts.xyz, xyz]), np.concatenate([pts.rgb, rgb]), pts.source)
 
 
 def with_ground_prior(drive: Drive, planes: dict, frame_ids: list[int], init_s: InitSettings, pts: InitPoints,

@@ -74,6 +74,7 @@ class BuildConfig(Config):
     max_init_points: int = 100_000
     n_near: int = 15_000
     n_far: int = 8_000
+    n_dense: int = 60_000                     # LiDAR-free builds: plane-sweep stereo points (0 = none)
     rigid_nodes: bool = True
     deformable_nodes: bool = True
     sky_resolution: int = 64
