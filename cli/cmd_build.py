@@ -26,6 +26,9 @@ _D = BuildConfig()
               help="Background initialisation: auto = LiDAR if the drive has it [auto].")
 @click.option("--init-points", type=click.Path(path_type=Path), default=None,
               help="Point cloud (PLY) for --init triangulated/ply, e.g. from `gsmap triangulate`.")
+@click.option("--no-dense-stereo", is_flag=True,
+              help="Without LiDAR: skip the plane-sweep stereo points (init and depth prior from the triangulated "
+                   "and road points only).")
 @click.option("--no-rigid", is_flag=True, help="Keep moving vehicles in the background (no rigid nodes).")
 @click.option("--no-deformable", is_flag=True, help="No deformable nodes for pedestrians and cyclists.")
 @click.option("--smpl-model", type=click.Path(path_type=Path), default=None, help="SMPL-format body model .npz.")
@@ -37,8 +40,8 @@ _D = BuildConfig()
 @click.option("--resume", is_flag=True, help="Continue an interrupted build from its last checkpoint.")
 @click.option("--overwrite", is_flag=True, help="Rebuild a folder that already holds a map.")
 @verbosity
-def build_cmd(drive, map_dir, preset, frames, stride, holdout, scale, iters, device, init, init_points, no_rigid,
-              no_deformable, smpl_model, smpl_params, seed, checkpoint_every, resume, overwrite):
+def build_cmd(drive, map_dir, preset, frames, stride, holdout, scale, iters, device, init, init_points, no_dense_stereo,
+              no_rigid, no_deformable, smpl_model, smpl_params, seed, checkpoint_every, resume, overwrite):
     """Train a Gaussian scene-graph map of a KITTI drive (LiDAR + poses + masks)."""
     from gsmap.config import resolve
     from gsmap.train import build_map
@@ -48,7 +51,7 @@ def build_cmd(drive, map_dir, preset, frames, stride, holdout, scale, iters, dev
         raise click.BadParameter("--smpl-params needs --smpl-model")
     cfg = resolve(PRESETS, preset, frames=frames, stride=stride, holdout=holdout, scale=scale, iters=iters,
                   device=device, init=init, init_points=str(init_points) if init_points else None,
-                  rigid_nodes=False if no_rigid else None, deformable_nodes=False if no_deformable else None,
+                  n_dense=0 if no_dense_stereo else None, rigid_nodes=False if no_rigid else None, deformable_nodes=False if no_deformable else None,
                   smpl_model=str(smpl_model) if smpl_model else None, smpl_params=str(smpl_params) if smpl_params else None,
                   seed=seed, checkpoint_every=checkpoint_every)
     out = build_map(drive, map_dir, cfg, resume=resume, overwrite=overwrite, preset=preset)

@@ -66,3 +66,26 @@ def test_lidar_free_init_adds_the_dense_stereo_points_to_the_depth_prior(tiny_dr
     calls.clear()
     build_map(no_lidar, tmp_path / "MAP0", cfg.replace(n_dense=0))
     assert not calls                                                  # n_dense = 0: no stereo
+
+
+def test_cli_no_dense_stereo_turns_the_stereo_points_off(tmp_path, monkeypatch):
+    import json as _json
+
+    from click.testing import CliRunner
+
+    import gsmap.train
+    from gsmap_cli.cmd_build import build_cmd
+
+    seen = []
+
+    def fake_build(drive, map_dir, cfg, **kw):
+        seen.append(cfg)
+        (tmp_path / "M").mkdir(exist_ok=True)
+        (tmp_path / "M" / "metrics.json").write_text(_json.dumps({"psnr": 1.0}))
+        return tmp_path / "M"
+
+    monkeypatch.setattr(gsmap.train, "build_map", fake_build)
+    for extra, want in (([], 60_000), (["--no-dense-stereo"], 0)):
+        r = CliRunner().invoke(build_cmd, [str(tmp_path), "-o", str(tmp_path / "M"), *extra])
+        assert r.exit_code == 0, r.output
+        assert seen[-1].n_dense == want
