@@ -122,7 +122,7 @@ def anchor_depth_vs_gt(map_dir: Path, drive_dir: Path | None) -> float | None:
 
 
 def gsmap_rows(name: str, mapping, points_dir: Path, work: Path, queries, K, args, lidar_map: Path | None,
-               build_over: dict, gt_drive_dir: Path | None) -> tuple[dict, dict]:
+               build_over: dict, gt_drive_dir: Path | None, skip_lidar: bool = False) -> tuple[dict, dict]:
     """gsmap and single-shot rows on the LiDAR map (drives that have LiDAR) and on a
     LiDAR-free map initialised from the same triangulated points (`--lidar-free` sets)."""
     from gsmap.reloc.config import LocateConfig
@@ -133,7 +133,7 @@ def gsmap_rows(name: str, mapping, points_dir: Path, work: Path, queries, K, arg
         why = "pass --gsmap (builds maps: minutes each on 2 cores)"
         return {m: {"status": "not run", "why": why} for m in ("gsmap", "single-shot")}, maps
     todo = []
-    if mapping.has_lidar:
+    if mapping.has_lidar and not skip_lidar:
         todo.append(("", lidar_map or work / "map_lidar", mapping, {}))
     if name in args.lidar_free or not mapping.has_lidar:
         todo.append((" (LiDAR-free)", work / "map_lidar_free", lidar_free(mapping),
@@ -154,8 +154,18 @@ def gsmap_rows(name: str, mapping, points_dir: Path, work: Path, queries, K, arg
     return rows, maps
 
 
+def kept_lidar_rows(prev: dict | None, args) -> dict:
+    """The LiDAR map's rows and map entry of a previous run of this set, when it ran the same drive
+    settings and build preset (--keep-lidar-rows); a clear error otherwise."""
+    same = {"preset": args.build_preset, "iters": args.iters or None, "synth_frames": args.synth_frames}
+    if not prev or prev.get("build") != same or "lidar" not in prev.get("maps", {}):
+        raise SystemExit(f"--keep-lidar-rows: {args.out} has no LiDAR rows of a run with {same}; run without it")
+    rows = {k: v for k, v in prev["methods"].items() if k in ("gsmap", "single-shot")}
+    return {"rows": rows, "map": dict(prev["maps"]["lidar"], kept_from_run=prev.get("ran"))}
+
+
 def run_set(name: str, drive, map_idx: list[int], queries, K, work: Path, args, gt_drive_dir: Path | None = None,
-            lidar_map: Path | None = None, build_over: dict | None = None) -> dict:
+            lidar_map: Path | None = None, build_over: dict | None = None, kept_lidar: dict | None = None) -> dict:
     from gsmap.reloc.config import LocateConfig
     from gsmap.sfm import SfmSession, TriangulateConfig, triangulate_drive
 
@@ -176,7 +186,10 @@ def run_set(name: str, drive, map_idx: list[int], queries, K, work: Path, args, 
         out["triangulation"]["vs_gt_depth"] = dc
     lc = LocateConfig(features=args.features)
     out["methods"]["sfm"] = localize_all(SfmSession(points, lc), queries, K)
-    rows, maps = gsmap_rows(name, mapping, points, work, queries, K, args, lidar_map, build_over or {}, gt_drive_dir)
+    rows, maps = gsmap_rows(name, mapping, points, work, queries, K, args, lidar_map, build_over or {}, gt_drive_dir,
+                            skip_lidar=kept_lidar is not None)
+    if kept_lidar is not None:
+        rows, maps = {**kept_lidar["rows"], **rows}, {"lidar": kept_lidar["map"], **maps}
     out["methods"].update(rows)
     out["maps"] = maps
     for method, r in out["methods"].items():
@@ -213,6 +226,9 @@ def main() -> None:
                     help="sets that also get a LiDAR-free map from the triangulated points")
     ap.add_argument("--locate-work", type=Path, default=Path("/tmp/gsmap_bench_locate"),
                     help="bench/locate.py --quick work folder: its synthetic drives and LiDAR maps are reused")
+    ap.add_argument("--keep-lidar-rows", action="store_true",
+                    help="synthetic sets: take the LiDAR map's rows from --out's previous run of the set (same "
+                         "drive settings) instead of rebuilding that map; only the LiDAR-free map is built")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "baseline.json")
     args = ap.parse_args()
     args.lidar_free = {s.strip() for s in args.lidar_free.split(",") if s.strip()}
@@ -222,9 +238,11 @@ def main() -> None:
     sets = [s.strip() for s in args.sets.split(",") if s.strip()]
     result: dict = {"features": args.features, "build": {"preset": args.build_preset, "iters": args.iters or None},
                     "sets": {}}
+    previous: dict = {}
     if args.out.is_file():
         # A run over some sets keeps the others' rows (each set says when it ran).
         old = json.loads(args.out.read_text())
+        previous = old.get("sets", {})
         result["sets"] = {k: v for k, v in old.get("sets", {}).items() if k not in sets}
         for v in result["sets"].values():   # sets of runs before per-set build settings: the run's own
             v.setdefault("build", old.get("build"))
@@ -270,9 +288,10 @@ def main() -> None:
                     lidar_map = None
                 d = read_drive(drive_dir)
                 q = folder_queries(drive_dir / "queries")
+                kept = kept_lidar_rows(previous.get(name), args) if args.keep_lidar_rows else None
                 result["sets"][name] = run_set(name, d, list(range(len(d.frames))), q, None, work, args,
                                                gt_drive_dir=drive_dir, lidar_map=lidar_map,
-                                               build_over={"scale": 1.0})
+                                               build_over={"scale": 1.0}, kept_lidar=kept)
                 result["sets"][name]["ground_truth"] = "synthetic (exact)"
             else:
                 result["sets"][name] = {"status": "skipped", "why": "unknown set"}

@@ -119,9 +119,9 @@ def object_points(drive: Drive, inst: Instance, frame_ids: list[int], images: di
         n_fill = max(0, 400 - len(xyz))
     else:
         # No LiDAR at all (a vision-only build): the box surface is all the geometry there is,
-        # so sample it densely (one point per 10 x 10 cm) for the photometric loss to shape.
+        # so sample it densely (one point per 15 x 15 cm) for the photometric loss to shape.
         area = 8 * (half[0] * half[1] + half[1] * half[2] + half[0] * half[2])
-        n_fill = int(np.clip(area / 0.01, 400, s.object_max_points))
+        n_fill = int(np.clip(area / 0.0225, 400, s.object_max_points))
     if n_fill:
         fill, fc = box_surface_points(drive, inst, frame_ids, images, n_fill, rng,
                                       fallback=rgb.mean(0) if len(rgb) else np.full(3, 0.5))

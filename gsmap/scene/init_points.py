@@ -41,7 +41,7 @@ class InitSettings:
     n_near: int = 20_000            # random extra points near the trajectory
     n_far: int = 10_000             # random extra points on a far shell
     far_radius: float = 250.0       # m
-    n_ground: int = 120_000         # road-plane points for drives without LiDAR (gsmap.scene.ground_prior)
+    n_ground: int = 60_000          # road-plane points for drives without LiDAR (gsmap.scene.ground_prior)
     n_dense: int = 60_000           # plane-sweep stereo points for drives without LiDAR (gsmap.sfm.mvs), 0 = none
     seed: int = 0
 

@@ -74,7 +74,11 @@ class BuildConfig(Config):
     max_init_points: int = 100_000
     n_near: int = 15_000
     n_far: int = 8_000
-    n_dense: int = 60_000                     # LiDAR-free builds: plane-sweep stereo points (0 = none)
+    # LiDAR-free builds: plane-sweep stereo points (0 = none) and road-plane points. 120k road
+    # points were best without the stereo points (session 2); with them, 60k + 60k leave the
+    # Gaussian budget room to densify (the LiDAR build starts ~40k below max_gaussians too).
+    n_dense: int = 60_000
+    n_ground: int = 60_000
     rigid_nodes: bool = True
     deformable_nodes: bool = True
     sky_resolution: int = 64

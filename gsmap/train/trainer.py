@@ -248,7 +248,7 @@ def _build(drive_path, map_dir: Path, cfg: BuildConfig, resume: bool, preset: st
                            deformable_nodes=cfg.deformable_nodes, sky_resolution=cfg.sky_resolution,
                            sh_degree=cfg.sh_degree, smpl_model=cfg.smpl_model, smpl_params=cfg.smpl_params)
         ins = InitSettings(voxel=cfg.voxel, max_points=cfg.max_init_points, n_near=cfg.n_near, n_far=cfg.n_far,
-                           n_dense=cfg.n_dense, seed=cfg.seed)
+                           n_dense=cfg.n_dense, n_ground=cfg.n_ground, seed=cfg.seed)
         graph = init_graph(drive_s, train_ids, gs, ins, images, sky or None, extent)
         del images, sky                  # their cached frames are not needed for training
         start, history, elapsed0 = 0, [], 0.0
