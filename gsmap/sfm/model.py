@@ -225,6 +225,7 @@ def observation_depth_errors(pm: PointMap, depth_of_image) -> np.ndarray:
         for dy in (-1, 0, 1):
             for dx in (-1, 0, 1):
                 d = D[np.clip(ij[:, 1] + dy, 0, D.shape[0] - 1), np.clip(ij[:, 0] + dx, 0, D.shape[1] - 1)]
-                best = np.minimum(best, np.where(np.isfinite(d), np.abs(pc[:, 2] - d) / d, np.inf))
+                with np.errstate(invalid="ignore"):  # inf / inf where there is no depth: masked out
+                    best = np.minimum(best, np.where(np.isfinite(d), np.abs(pc[:, 2] - d) / d, np.inf))
         rel.append(best)
     return np.concatenate(rel) if rel else np.zeros(0)
