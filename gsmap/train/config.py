@@ -6,9 +6,10 @@ Loss weights (Eq. 5 of the paper; the paper gives no values, these are ours):
   relative so a 1 m error at 50 m weighs like 2 cm at 1 m (the metric we report is
   relative); 0.1 keeps it below the photometric term (~0.05-0.1 L1) once the
   geometry is right, yet strong enough early to pin the depth to the LiDAR.
-- lambda_depth_prior = 0.3: without LiDAR the depth term uses the triangulated and
-  road-prior points (sparse, ~1 % of the pixels); a stronger weight keeps the road and
-  facades where they are measured to be (LiDAR-free town anchors: see docs/benchmarks.md).
+- lambda_depth_prior = 0.3: without LiDAR the depth term uses the triangulated,
+  plane-sweep stereo and road-prior points (sparse, a few % of the pixels); a stronger
+  weight keeps the road and facades where they are measured to be (LiDAR-free town
+  anchors: see docs/benchmarks.md).
 - lambda_opacity = 0.05 on BCE(O_G, 1 - sky): enough to keep Gaussians out of the
   sky (and to fill non-sky pixels) without fighting the colours.
 - lambda_aniso = 0.01 (ratio above 10): needle-like Gaussians are what make novel
