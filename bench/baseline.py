@@ -296,7 +296,7 @@ def main() -> None:
             else:
                 result["sets"][name] = {"status": "skipped", "why": "unknown set"}
             result["sets"][name]["ran"] = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                                           "load_avg": os.getloadavg()[0]}
+                                           "load_avg": os.getloadavg()[0], "cpu": machine()["cpu"]}
             result["sets"][name]["build"] = {"preset": args.build_preset, "iters": args.iters or None,
                                              "synth_frames": args.synth_frames}
         except Exception as e:
