@@ -122,18 +122,19 @@ def anchor_depth_vs_gt(map_dir: Path, drive_dir: Path | None) -> float | None:
 
 
 def gsmap_rows(name: str, mapping, points_dir: Path, work: Path, queries, K, args, lidar_map: Path | None,
-               build_over: dict, gt_drive_dir: Path | None, skip_lidar: bool = False) -> tuple[dict, dict]:
-    """gsmap and single-shot rows on the LiDAR map (drives that have LiDAR) and on a
-    LiDAR-free map initialised from the same triangulated points (`--lidar-free` sets)."""
+               build_over: dict, gt_drive_dir: Path | None, kept_lidar: dict | None = None) -> tuple[dict, dict]:
+    """gsmap and single-shot rows on the LiDAR map (drives that have LiDAR; `kept_lidar`: those rows
+    taken from a previous run instead) and on a LiDAR-free map initialised from the same triangulated
+    points (`--lidar-free` sets)."""
     from gsmap.reloc.config import LocateConfig
     from gsmap.reloc.locate import LocateSession
 
-    rows, maps = {}, {}
+    rows, maps = ({}, {}) if kept_lidar is None else (dict(kept_lidar["rows"]), {"lidar": kept_lidar["map"]})
     if not args.gsmap:
         why = "pass --gsmap (builds maps: minutes each on 2 cores)"
-        return {m: {"status": "not run", "why": why} for m in ("gsmap", "single-shot")}, maps
+        return {**{m: {"status": "not run", "why": why} for m in ("gsmap", "single-shot")}, **rows}, maps
     todo = []
-    if mapping.has_lidar and not skip_lidar:
+    if mapping.has_lidar and kept_lidar is None:
         todo.append(("", lidar_map or work / "map_lidar", mapping, {}))
     if name in args.lidar_free or not mapping.has_lidar:
         todo.append((" (LiDAR-free)", work / "map_lidar_free", lidar_free(mapping),
@@ -187,9 +188,7 @@ def run_set(name: str, drive, map_idx: list[int], queries, K, work: Path, args, 
     lc = LocateConfig(features=args.features)
     out["methods"]["sfm"] = localize_all(SfmSession(points, lc), queries, K)
     rows, maps = gsmap_rows(name, mapping, points, work, queries, K, args, lidar_map, build_over or {}, gt_drive_dir,
-                            skip_lidar=kept_lidar is not None)
-    if kept_lidar is not None:
-        rows, maps = {**kept_lidar["rows"], **rows}, {"lidar": kept_lidar["map"], **maps}
+                            kept_lidar)
     out["methods"].update(rows)
     out["maps"] = maps
     for method, r in out["methods"].items():
