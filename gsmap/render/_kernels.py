@@ -30,6 +30,7 @@ import math
 import llvmlite.ir as llir
 import numpy as np
 from numba import njit, prange, types
+from numba.core import cgutils
 from numba.core.extending import intrinsic
 
 F32 = np.float32
@@ -45,6 +46,7 @@ PK = 16  # floats per packed Gaussian
 P_MX, P_MY, P_A, P_B, P_C, P_O, P_Z, P_R, P_G, P_BL, P_EX, P_EY = range(12)
 NG = 12  # per-Gaussian gradient slots: mx my A B C o z r g b |mx| |my|
 NCH_POSE = 64  # chunks of the projection VJP, each with its own pose-gradient sum
+PREFETCH = 8  # intersections ahead whose packed row the compositing loops prefetch
 
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -67,6 +69,36 @@ def _bits_to_f32(typingctx, x):
             return builder.bitcast(args[0], llir.FloatType())
         return types.float32(x), codegen
     return None
+
+
+def _prefetch_codegen(write):
+    """codegen of llvm.prefetch of the address of arr[idx..., 0] (keep in all levels)."""
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        idx = [context.cast(builder, v, t, types.intp) for v, t in zip(args[1:], signature.args[1:])]
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, idx + [context.get_constant(types.intp, 0)])
+        i8p = llir.IntType(8).as_pointer()
+        i32 = llir.IntType(32)
+        fnty = llir.FunctionType(llir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(1 if write else 0), i32(3), i32(1)])
+        return context.get_dummy_value()
+    return codegen
+
+
+@intrinsic
+def _prefetch_row(typingctx, arr, i):
+    """Prefetch row i of a 2D array for reading.  The compositing reads the packed rows
+    of a tile's Gaussians in a data-dependent order: without it, each row is a cache miss
+    that the loop waits for (measured: about a quarter of the forward kernel's time)."""
+    return types.void(arr, i), _prefetch_codegen(False)
+
+
+@intrinsic
+def _prefetch_row_w(typingctx, arr, w, i):
+    """Prefetch row (w, i) of a 3D array for writing (the backward's per-Gaussian sums)."""
+    return types.void(arr, w, i), _prefetch_codegen(True)
 
 
 @njit(inline="always")
@@ -621,10 +653,13 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
             st[F_PX + p] = np.float32(x0 + l)
             st[F_PY + p] = np.float32(y0 + r)
     nev = 0
-    for k in range(k0, tile_start[t + 1]):
+    k1 = tile_start[t + 1]
+    for k in range(k0, k1):
         if nalive <= 0:
             break
         out_flags[k] = 0
+        if k + PREFETCH < k1:
+            _prefetch_row(pack, ids[k + PREFETCH])
         g = ids[k]
         mx = pack[g, P_MX]
         my = pack[g, P_MY]
@@ -813,6 +848,10 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
             rowlast[16 * hh + r] = m
     for k in range(kmax, k0 - 1, -1):
         flags = out_flags[k]
+        if k - PREFETCH >= k0:
+            gp = ids[k - PREFETCH]
+            _prefetch_row(pack, gp)
+            _prefetch_row_w(buf, w, gp)
         if flags == 0:  # composited nothing in this tile: zero gradient, no state change
             continue
         g = ids[k]
