@@ -272,6 +272,15 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
     lyn = (cy + 0.5) / fy + 0.3 * tany
     for ch in prange(nch):
       scr = scratch[ch]
+      # views made once per chunk: each view costs atomic reference counting
+      M = scr[0:9]
+      Wm = scr[9:18]
+      vW = scr[18:27]
+      vM = scr[27:36]
+      a = scr[36:39]
+      b = scr[39:42]
+      va = scr[42:45]
+      vb = scr[45:48]
       for k in range(ch * n // nch, (ch + 1) * n // nch):
           i = vis[k]
           if (v_xy[i, 0] == 0 and v_xy[i, 1] == 0 and v_geom[i, 0] == 0 and v_geom[i, 1] == 0
@@ -284,14 +293,6 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
           qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
               np.float64(quats[i, 0]), np.float64(quats[i, 1]), np.float64(quats[i, 2]), np.float64(quats[i, 3]))
           s0, s1, s2 = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
-          M = scr[0:9]
-          Wm = scr[9:18]
-          vW = scr[18:27]
-          vM = scr[27:36]
-          a = scr[36:39]
-          b = scr[39:42]
-          va = scr[42:45]
-          vb = scr[45:48]
           M[3 * (0) + (0)], M[3 * (0) + (1)], M[3 * (0) + (2)] = q00 * s0, q01 * s1, q02 * s2
           M[3 * (1) + (0)], M[3 * (1) + (1)], M[3 * (1) + (2)] = q10 * s0, q11 * s1, q12 * s2
           M[3 * (2) + (0)], M[3 * (2) + (1)], M[3 * (2) + (2)] = q20 * s0, q21 * s1, q22 * s2
@@ -776,8 +777,9 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
         g_col[ci, 2] = buf[0, j, 9]
 
 
-NPB = 13  # backward planes: T (running), last, S r g b z, dL/dfeat r g b z, T_final dL/dalpha, pixel x, y
-(B_T, B_L, B_S0, B_S1, B_S2, B_S3, B_F0, B_F1, B_F2, B_F3, B_VA, B_PX, B_PY) = [np.uint64(256 * i) for i in range(13)]
+NPB = 15  # backward planes: T (running), last, S r g b z, dL/dfeat r g b z, T_final dL/dalpha, pixel x, y,
+#   and two per-pixel terms handed from the state pass to the geometry-gradient pass
+(B_T, B_L, B_S0, B_S1, B_S2, B_S3, B_F0, B_F1, B_F2, B_F3, B_VA, B_PX, B_PY, B_X1, B_X2) = [np.uint64(256 * i) for i in range(15)]
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
@@ -895,6 +897,9 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
             hit = True
             pa = np.uint64(128 * hh + 8 * ra0)
             pb = np.uint64(128 * hh + 8 * ra1 + 8)
+            # two passes over the run: the first steps the pixel state back and hands
+            # dL/dpower and dL/dopacity per pixel to the second, which sums the geometry
+            # gradients (one pass kept more running sums than there are vector registers)
             for p in range(pa, pb):
                 dx = mx - st[B_PX + p]
                 dy = my - st[B_PY + p]
@@ -929,8 +934,13 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 st[B_S3 + p] = s3 + wv * cz
                 cm = vf * np.float32(araw <= ALPHA_MAX)  # no gradient through the clamp
                 vam = va * cm
-                vs = -a * vam
-                go += vis * vam
+                st[B_X1 + p] = -a * vam
+                st[B_X2 + p] = vis * vam
+            for p in range(pa, pb):
+                dx = mx - st[B_PX + p]
+                dy = my - st[B_PY + p]
+                vs = st[B_X1 + p]
+                go += st[B_X2 + p]
                 gA += HALF * dx * dx * vs
                 gB += dx * dy * vs
                 gC += HALF * dy * dy * vs
