@@ -96,7 +96,13 @@ def _prefetch_row(typingctx, arr, i):
 
 
 @intrinsic
-def _prefetch_row_w(typingctx, arr, w, i):
+def _prefetch_row_w(typingctx, arr, i):
+    """Prefetch row i of a 2D array for writing (the scattered stores of pack_sorted)."""
+    return types.void(arr, i), _prefetch_codegen(True)
+
+
+@intrinsic
+def _prefetch_row3_w(typingctx, arr, w, i):
     """Prefetch row (w, i) of a 3D array for writing (the backward's per-Gaussian sums)."""
     return types.void(arr, w, i), _prefetch_codegen(True)
 
@@ -504,6 +510,8 @@ def pack_sorted(vis, order, rows, radii, colors, colors_per_visible, ntx, nty, p
     for k in prange(n):
         j = rank[k]
         i = vis[k]
+        if k + PREFETCH < n:
+            _prefetch_row_w(pack, rank[k + PREFETCH])
         for c in range(PK):
             pack[j, c] = rows[i, c]
         if colors_per_visible:
@@ -853,7 +861,7 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
         if k - PREFETCH >= k0:
             gp = ids[k - PREFETCH]
             _prefetch_row(pack, gp)
-            _prefetch_row_w(buf, w, gp)
+            _prefetch_row3_w(buf, w, gp)
         if flags == 0:  # composited nothing in this tile: zero gradient, no state change
             continue
         g = ids[k]
