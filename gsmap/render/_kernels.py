@@ -769,6 +769,10 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
                       v_depth, v_alpha, st, buf, w, rowlast)
     for k in prange(n):
         j = rank[k]
+        if k + PREFETCH < n:
+            jp = rank[k + PREFETCH]
+            for c in range(nw):
+                _prefetch_row3_w(buf, c, jp)
         for c in range(1, nw):  # sum the workers' partial sums into buf[0]
             for m in range(NG):
                 buf[0, j, m] += buf[c, j, m]
