@@ -51,14 +51,13 @@ PREFETCH = 8  # intersections ahead whose packed row the compositing loops prefe
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
 
 LOG2E_NEG = np.float32(-1.4426950408889634)
-LN2 = np.float32(0.6931471805599453)
 T_LO = np.float32(-126.0)
 F128 = np.float32(128.0)
 F128_5 = np.float32(128.5)
-F127 = np.float32(127.0)
-F2_23 = np.float32(8388608.0)
-_P = [np.float32(1.0 / math.factorial(k)) for k in range(8)]
-P2, P3, P4, P5, P6, P7 = _P[2], _P[3], _P[4], _P[5], _P[6], _P[7]
+# 2^x ~ 1 + x (E1 + x (E2 + ... x E6)) on [-1/2, 1/2]: a degree-6 fit for the least maximum
+# relative error (1e-8 in float64, 1e-7 evaluated in float32: as good as float32 gets)
+E1, E2, E3, E4, E5, E6 = (np.float32(v) for v in (0.6931471824645996, 0.2402263730764389, 0.055503472685813904,
+                                                  0.00961967371404171, 0.0013393083354458213, 0.00014990888303145766))
 
 
 @intrinsic
@@ -111,13 +110,13 @@ def _prefetch_row3_w(typingctx, arr, w, i):
 def exp_neg(p):
     """exp(-p) in float32 for p >= 0 (relative error ~1e-7), branch-free so that loops
     over pixels vectorise: 2^t with t = -p log2(e) split into round(t) (exponent bits)
-    and a degree-7 polynomial of the remainder.  Returns ~0 for p > 87."""
+    and a degree-6 polynomial of the remainder.  Returns ~0 for p > 87."""
     t = max(p * LOG2E_NEG, T_LO)
     t = min(t, ZERO)
-    n = np.float32(np.int32(t + F128_5)) - F128  # round(t); the +128 makes truncation a floor
-    u = (t - n) * LN2
-    poly = ONE + u * (ONE + u * (P2 + u * (P3 + u * (P4 + u * (P5 + u * (P6 + u * P7))))))
-    return poly * _bits_to_f32(np.int32((n + F127) * F2_23))  # 2^n from its exponent bits
+    i = np.int32(t + F128_5)  # round(t) + 128; the +128 makes truncation a floor
+    x = t - (np.float32(i) - F128)
+    poly = ONE + x * (E1 + x * (E2 + x * (E3 + x * (E4 + x * (E5 + x * E6)))))
+    return poly * _bits_to_f32(np.int32((i - np.int32(1)) << np.int32(23)))  # 2^round(t): exponent bits
 
 
 # --------------------------------------------------------------------------- projection
