@@ -257,18 +257,52 @@ def rows_from_projection(xy, conic, opac, depth, rows):
         rows[i, P_Z] = depth[i]
 
 
+@njit(inline="always")
+def _mm3(A, B):
+    """A @ B of 3x3 matrices held as row-major 9-tuples (kept in registers, not memory)."""
+    return (A[0] * B[0] + A[1] * B[3] + A[2] * B[6], A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
+            A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
+            A[3] * B[0] + A[4] * B[3] + A[5] * B[6], A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
+            A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
+            A[6] * B[0] + A[7] * B[3] + A[8] * B[6], A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
+            A[6] * B[2] + A[7] * B[5] + A[8] * B[8])
+
+
+@njit(inline="always")
+def _mtm3(A, B):
+    """A^T @ B of row-major 9-tuples."""
+    return (A[0] * B[0] + A[3] * B[3] + A[6] * B[6], A[0] * B[1] + A[3] * B[4] + A[6] * B[7],
+            A[0] * B[2] + A[3] * B[5] + A[6] * B[8],
+            A[1] * B[0] + A[4] * B[3] + A[7] * B[6], A[1] * B[1] + A[4] * B[4] + A[7] * B[7],
+            A[1] * B[2] + A[4] * B[5] + A[7] * B[8],
+            A[2] * B[0] + A[5] * B[3] + A[8] * B[6], A[2] * B[1] + A[5] * B[4] + A[8] * B[7],
+            A[2] * B[2] + A[5] * B[5] + A[8] * B[8])
+
+
+@njit(inline="always")
+def _mmt3(A, B):
+    """A @ B^T of row-major 9-tuples."""
+    return (A[0] * B[0] + A[1] * B[1] + A[2] * B[2], A[0] * B[3] + A[1] * B[4] + A[2] * B[5],
+            A[0] * B[6] + A[1] * B[7] + A[2] * B[8],
+            A[3] * B[0] + A[4] * B[1] + A[5] * B[2], A[3] * B[3] + A[4] * B[4] + A[5] * B[5],
+            A[3] * B[6] + A[4] * B[7] + A[5] * B[8],
+            A[6] * B[0] + A[7] * B[1] + A[8] * B[2], A[6] * B[3] + A[7] * B[4] + A[8] * B[5],
+            A[6] * B[6] + A[7] * B[7] + A[8] * B[8])
+
+
 @njit(parallel=True, **_OPTS)
 def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, antialiased, vis,
                 v_xy, v_geom, g_means, g_quats, g_scales, g_opac, g_pose):
     """VJP of the projection of the visible Gaussians vis [n] (ascending indices into the
     N inputs), float64 inside.  v_xy [N,2] is dL/dmeans2d, v_geom [N,5] dL/d(A, B, C,
     opacity, z).  Writes rows vis of g_means [N,3], g_quats [N,4], g_scales [N,3], g_opac
-    [N] (float32; the other rows, and those with a zero v, are left alone) and per-chunk pose sums g_pose
-    [NCH_POSE,12] (dL/dR row-major, then dL/dt; sum them)."""
+    [N] (float32; the other rows, and those with a zero v, are left alone) and per-chunk pose
+    sums g_pose [NCH_POSE,12] (dL/dR row-major, then dL/dt; sum them).  The 3x3 products are
+    9-tuples, so the whole chain stays in registers."""
     n = vis.shape[0]
     nch = NCH_POSE
-    scratch = np.empty((nch, 48))
     g_pose[:, :] = 0.0
+    R = (Rcw[0, 0], Rcw[0, 1], Rcw[0, 2], Rcw[1, 0], Rcw[1, 1], Rcw[1, 2], Rcw[2, 0], Rcw[2, 1], Rcw[2, 2])
     tanx = 0.5 * W / fx
     tany = 0.5 * H / fy
     lxp = (W - (cx + 0.5)) / fx + 0.3 * tanx
@@ -276,149 +310,147 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
     lyp = (H - (cy + 0.5)) / fy + 0.3 * tany
     lyn = (cy + 0.5) / fy + 0.3 * tany
     for ch in prange(nch):
-      scr = scratch[ch]
-      # views made once per chunk: each view costs atomic reference counting
-      M = scr[0:9]
-      Wm = scr[9:18]
-      vW = scr[18:27]
-      vM = scr[27:36]
-      a = scr[36:39]
-      b = scr[39:42]
-      va = scr[42:45]
-      vb = scr[45:48]
-      for k in range(ch * n // nch, (ch + 1) * n // nch):
-          i = vis[k]
-          if (v_xy[i, 0] == 0 and v_xy[i, 1] == 0 and v_geom[i, 0] == 0 and v_geom[i, 1] == 0
-                  and v_geom[i, 2] == 0 and v_geom[i, 3] == 0 and v_geom[i, 4] == 0):
-              continue  # occluded or composited nowhere: the VJP of a zero is zero
-          mu0, mu1, mu2 = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
-          x = Rcw[0, 0] * mu0 + Rcw[0, 1] * mu1 + Rcw[0, 2] * mu2 + tcw[0]
-          y = Rcw[1, 0] * mu0 + Rcw[1, 1] * mu1 + Rcw[1, 2] * mu2 + tcw[1]
-          z = Rcw[2, 0] * mu0 + Rcw[2, 1] * mu1 + Rcw[2, 2] * mu2 + tcw[2]
-          qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
-              np.float64(quats[i, 0]), np.float64(quats[i, 1]), np.float64(quats[i, 2]), np.float64(quats[i, 3]))
-          s0, s1, s2 = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
-          M[3 * (0) + (0)], M[3 * (0) + (1)], M[3 * (0) + (2)] = q00 * s0, q01 * s1, q02 * s2
-          M[3 * (1) + (0)], M[3 * (1) + (1)], M[3 * (1) + (2)] = q10 * s0, q11 * s1, q12 * s2
-          M[3 * (2) + (0)], M[3 * (2) + (1)], M[3 * (2) + (2)] = q20 * s0, q21 * s1, q22 * s2
-          for r in range(3):
-              for k in range(3):
-                  Wm[3 * (r) + (k)] = Rcw[r, 0] * M[3 * (0) + (k)] + Rcw[r, 1] * M[3 * (1) + (k)] + Rcw[r, 2] * M[3 * (2) + (k)]
-          rz = 1.0 / z
-          ux = x * rz
-          uy = y * rz
-          clx = ux < -lxn or ux > lxp
-          cly = uy < -lyn or uy > lyp
-          tx = z * min(lxp, max(-lxn, ux))
-          ty = z * min(lyp, max(-lyn, uy))
-          j00 = fx * rz
-          j02 = -fx * tx * rz * rz
-          j11 = fy * rz
-          j12 = -fy * ty * rz * rz
-          for k in range(3):
-              a[k] = j00 * Wm[3 * (0) + (k)] + j02 * Wm[3 * (2) + (k)]
-              b[k] = j11 * Wm[3 * (1) + (k)] + j12 * Wm[3 * (2) + (k)]
-          c00 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
-          c01 = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-          c11 = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
-          c00b = c00 + 0.3
-          c11b = c11 + 0.3
-          det = c00b * c11b - c01 * c01
-          X00, X01, X11 = c11b / det, -c01 / det, c00b / det
-          o = np.float64(opac_in[i])
-          vo = np.float64(v_geom[i, 3])
-          # conic = inv(cov2d_blur): dL/dCov = -X G X, G symmetric with G01 = vB / 2
-          G00 = np.float64(v_geom[i, 0])
-          G01 = 0.5 * np.float64(v_geom[i, 1])
-          G11 = np.float64(v_geom[i, 2])
-          # P = G X
-          P00 = G00 * X00 + G01 * X01
-          P01 = G00 * X01 + G01 * X11
-          P10 = G01 * X00 + G11 * X01
-          P11 = G01 * X01 + G11 * X11
-          vc00 = -(X00 * P00 + X01 * P10)
-          vc01 = -(X00 * P01 + X01 * P11) * 2.0  # c01 fills both off-diagonals
-          vc11 = -(X01 * P01 + X11 * P11)
-          if antialiased:
-              det_orig = c00 * c11 - c01 * c01
-              ratio = det_orig / det
-              if ratio > 0:
-                  comp = math.sqrt(ratio)
-                  g_opac[i] = vo * comp
-                  vcomp = vo * o
-                  vr = vcomp * 0.5 / comp
-                  inv_det2 = 1.0 / (det * det)
-                  vc00 += vr * (c11 * det - det_orig * c11b) * inv_det2
-                  vc11 += vr * (c00 * det - det_orig * c00b) * inv_det2
-                  vc01 += vr * (-2.0 * c01 * (det - det_orig)) * inv_det2
-              else:
-                  g_opac[i] = 0.0
-          else:
-              g_opac[i] = vo
-          for k in range(3):
-              va[k] = 2.0 * vc00 * a[k] + vc01 * b[k]
-              vb[k] = 2.0 * vc11 * b[k] + vc01 * a[k]
-          vj00 = va[0] * Wm[3 * (0) + (0)] + va[1] * Wm[3 * (0) + (1)] + va[2] * Wm[3 * (0) + (2)]
-          vj02 = va[0] * Wm[3 * (2) + (0)] + va[1] * Wm[3 * (2) + (1)] + va[2] * Wm[3 * (2) + (2)]
-          vj11 = vb[0] * Wm[3 * (1) + (0)] + vb[1] * Wm[3 * (1) + (1)] + vb[2] * Wm[3 * (1) + (2)]
-          vj12 = vb[0] * Wm[3 * (2) + (0)] + vb[1] * Wm[3 * (2) + (1)] + vb[2] * Wm[3 * (2) + (2)]
-          for k in range(3):
-              vW[3 * (0) + (k)] = j00 * va[k]
-              vW[3 * (1) + (k)] = j11 * vb[k]
-              vW[3 * (2) + (k)] = j02 * va[k] + j12 * vb[k]
-          # J -> (x, y, z)
-          vx = 0.0
-          vy = 0.0
-          vz = -fx * rz * rz * vj00 - fy * rz * rz * vj11
-          if clx:
-              vz += fx * (tx * rz) * rz * rz * vj02  # tx = z L: J02 = -fx L / z
-          else:
-              vx += -fx * rz * rz * vj02
-              vz += 2.0 * fx * x * rz * rz * rz * vj02
-          if cly:
-              vz += fy * (ty * rz) * rz * rz * vj12
-          else:
-              vy += -fy * rz * rz * vj12
-              vz += 2.0 * fy * y * rz * rz * rz * vj12
-          # means2d and the depth channel
-          vu = np.float64(v_xy[i, 0])
-          vv = np.float64(v_xy[i, 1])
-          vx += fx * rz * vu
-          vy += fy * rz * vv
-          vz += -fx * x * rz * rz * vu - fy * y * rz * rz * vv + np.float64(v_geom[i, 4])
-          # p = R mu + t
-          for c in range(3):
-              g_means[i, c] = Rcw[0, c] * vx + Rcw[1, c] * vy + Rcw[2, c] * vz
-          vp = (vx, vy, vz)
-          mu = (mu0, mu1, mu2)
-          # W = R M: dR += vW M^T, dM = R^T vW
-          for r in range(3):
-              for c in range(3):
-                  g_pose[ch, 3 * r + c] += vp[r] * mu[c] + vW[3 * (r) + (0)] * M[3 * (c) + (0)] + vW[3 * (r) + (1)] * M[3 * (c) + (1)] + vW[3 * (r) + (2)] * M[3 * (c) + (2)]
-              g_pose[ch, 9 + r] += vp[r]
-          for r in range(3):
-              for k in range(3):
-                  vM[3 * (r) + (k)] = Rcw[0, r] * vW[3 * (0) + (k)] + Rcw[1, r] * vW[3 * (1) + (k)] + Rcw[2, r] * vW[3 * (2) + (k)]
-          # M = Rq diag(s)
-          g_scales[i, 0] = vM[3 * (0) + (0)] * q00 + vM[3 * (1) + (0)] * q10 + vM[3 * (2) + (0)] * q20
-          g_scales[i, 1] = vM[3 * (0) + (1)] * q01 + vM[3 * (1) + (1)] * q11 + vM[3 * (2) + (1)] * q21
-          g_scales[i, 2] = vM[3 * (0) + (2)] * q02 + vM[3 * (1) + (2)] * q12 + vM[3 * (2) + (2)] * q22
-          G_00, G_01, G_02 = vM[3 * (0) + (0)] * s0, vM[3 * (0) + (1)] * s1, vM[3 * (0) + (2)] * s2
-          G_10, G_11, G_12 = vM[3 * (1) + (0)] * s0, vM[3 * (1) + (1)] * s1, vM[3 * (1) + (2)] * s2
-          G_20, G_21, G_22 = vM[3 * (2) + (0)] * s0, vM[3 * (2) + (1)] * s1, vM[3 * (2) + (2)] * s2
-          w, xq, yq, zq = qw, qx, qy, qz
-          vqw = 2.0 * (-zq * G_01 + yq * G_02 + zq * G_10 - xq * G_12 - yq * G_20 + xq * G_21)
-          vqx = 2.0 * (yq * G_01 + zq * G_02 + yq * G_10 - 2.0 * xq * G_11 - w * G_12 + zq * G_20 + w * G_21
-                       - 2.0 * xq * G_22)
-          vqy = 2.0 * (-2.0 * yq * G_00 + xq * G_01 + w * G_02 + xq * G_10 + zq * G_12 - w * G_20 + zq * G_21
-                       - 2.0 * yq * G_22)
-          vqz = 2.0 * (-2.0 * zq * G_00 - w * G_01 + xq * G_02 + w * G_10 - 2.0 * zq * G_11 + yq * G_12
-                       + xq * G_20 + yq * G_21)
-          dot = w * vqw + xq * vqx + yq * vqy + zq * vqz
-          g_quats[i, 0] = (vqw - w * dot) / qn
-          g_quats[i, 1] = (vqx - xq * dot) / qn
-          g_quats[i, 2] = (vqy - yq * dot) / qn
-          g_quats[i, 3] = (vqz - zq * dot) / qn
+        dR = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        dt0 = 0.0
+        dt1 = 0.0
+        dt2 = 0.0
+        for k in range(ch * n // nch, (ch + 1) * n // nch):
+            i = vis[k]
+            if (v_xy[i, 0] == 0 and v_xy[i, 1] == 0 and v_geom[i, 0] == 0 and v_geom[i, 1] == 0
+                    and v_geom[i, 2] == 0 and v_geom[i, 3] == 0 and v_geom[i, 4] == 0):
+                continue  # occluded or composited nowhere: the VJP of a zero is zero
+            mu0, mu1, mu2 = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
+            x = R[0] * mu0 + R[1] * mu1 + R[2] * mu2 + tcw[0]
+            y = R[3] * mu0 + R[4] * mu1 + R[5] * mu2 + tcw[1]
+            z = R[6] * mu0 + R[7] * mu1 + R[8] * mu2 + tcw[2]
+            qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
+                np.float64(quats[i, 0]), np.float64(quats[i, 1]), np.float64(quats[i, 2]), np.float64(quats[i, 3]))
+            s0, s1, s2 = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
+            M = (q00 * s0, q01 * s1, q02 * s2, q10 * s0, q11 * s1, q12 * s2, q20 * s0, q21 * s1, q22 * s2)
+            Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
+            rz = 1.0 / z
+            ux = x * rz
+            uy = y * rz
+            clx = ux < -lxn or ux > lxp
+            cly = uy < -lyn or uy > lyp
+            tx = z * min(lxp, max(-lxn, ux))
+            ty = z * min(lyp, max(-lyn, uy))
+            j00 = fx * rz
+            j02 = -fx * tx * rz * rz
+            j11 = fy * rz
+            j12 = -fy * ty * rz * rz
+            a0 = j00 * Wm[0] + j02 * Wm[6]
+            a1 = j00 * Wm[1] + j02 * Wm[7]
+            a2 = j00 * Wm[2] + j02 * Wm[8]
+            b0 = j11 * Wm[3] + j12 * Wm[6]
+            b1 = j11 * Wm[4] + j12 * Wm[7]
+            b2 = j11 * Wm[5] + j12 * Wm[8]
+            c00 = a0 * a0 + a1 * a1 + a2 * a2
+            c01 = a0 * b0 + a1 * b1 + a2 * b2
+            c11 = b0 * b0 + b1 * b1 + b2 * b2
+            c00b = c00 + 0.3
+            c11b = c11 + 0.3
+            det = c00b * c11b - c01 * c01
+            X00, X01, X11 = c11b / det, -c01 / det, c00b / det
+            o = np.float64(opac_in[i])
+            vo = np.float64(v_geom[i, 3])
+            # conic = inv(cov2d_blur): dL/dCov = -X G X, G symmetric with G01 = vB / 2
+            G00 = np.float64(v_geom[i, 0])
+            G01 = 0.5 * np.float64(v_geom[i, 1])
+            G11 = np.float64(v_geom[i, 2])
+            P00 = G00 * X00 + G01 * X01
+            P01 = G00 * X01 + G01 * X11
+            P10 = G01 * X00 + G11 * X01
+            P11 = G01 * X01 + G11 * X11
+            vc00 = -(X00 * P00 + X01 * P10)
+            vc01 = -(X00 * P01 + X01 * P11) * 2.0  # c01 fills both off-diagonals
+            vc11 = -(X01 * P01 + X11 * P11)
+            if antialiased:
+                det_orig = c00 * c11 - c01 * c01
+                ratio = det_orig / det
+                if ratio > 0:
+                    comp = math.sqrt(ratio)
+                    g_opac[i] = vo * comp
+                    vcomp = vo * o
+                    vr = vcomp * 0.5 / comp
+                    inv_det2 = 1.0 / (det * det)
+                    vc00 += vr * (c11 * det - det_orig * c11b) * inv_det2
+                    vc11 += vr * (c00 * det - det_orig * c00b) * inv_det2
+                    vc01 += vr * (-2.0 * c01 * (det - det_orig)) * inv_det2
+                else:
+                    g_opac[i] = 0.0
+            else:
+                g_opac[i] = vo
+            va0 = 2.0 * vc00 * a0 + vc01 * b0
+            va1 = 2.0 * vc00 * a1 + vc01 * b1
+            va2 = 2.0 * vc00 * a2 + vc01 * b2
+            vb0 = 2.0 * vc11 * b0 + vc01 * a0
+            vb1 = 2.0 * vc11 * b1 + vc01 * a1
+            vb2 = 2.0 * vc11 * b2 + vc01 * a2
+            vj00 = va0 * Wm[0] + va1 * Wm[1] + va2 * Wm[2]
+            vj02 = va0 * Wm[6] + va1 * Wm[7] + va2 * Wm[8]
+            vj11 = vb0 * Wm[3] + vb1 * Wm[4] + vb2 * Wm[5]
+            vj12 = vb0 * Wm[6] + vb1 * Wm[7] + vb2 * Wm[8]
+            vW = (j00 * va0, j00 * va1, j00 * va2, j11 * vb0, j11 * vb1, j11 * vb2,
+                  j02 * va0 + j12 * vb0, j02 * va1 + j12 * vb1, j02 * va2 + j12 * vb2)
+            # J -> (x, y, z)
+            vx = 0.0
+            vy = 0.0
+            vz = -fx * rz * rz * vj00 - fy * rz * rz * vj11
+            if clx:
+                vz += fx * (tx * rz) * rz * rz * vj02  # tx = z L: J02 = -fx L / z
+            else:
+                vx += -fx * rz * rz * vj02
+                vz += 2.0 * fx * x * rz * rz * rz * vj02
+            if cly:
+                vz += fy * (ty * rz) * rz * rz * vj12
+            else:
+                vy += -fy * rz * rz * vj12
+                vz += 2.0 * fy * y * rz * rz * rz * vj12
+            # means2d and the depth channel
+            vu = np.float64(v_xy[i, 0])
+            vv = np.float64(v_xy[i, 1])
+            vx += fx * rz * vu
+            vy += fy * rz * vv
+            vz += -fx * x * rz * rz * vu - fy * y * rz * rz * vv + np.float64(v_geom[i, 4])
+            # p = R mu + t
+            g_means[i, 0] = R[0] * vx + R[3] * vy + R[6] * vz
+            g_means[i, 1] = R[1] * vx + R[4] * vy + R[7] * vz
+            g_means[i, 2] = R[2] * vx + R[5] * vy + R[8] * vz
+            # W = R M: dR += vp mu^T + vW M^T, dM = R^T vW
+            vWM = _mmt3(vW, M)
+            dR = (dR[0] + vx * mu0 + vWM[0], dR[1] + vx * mu1 + vWM[1], dR[2] + vx * mu2 + vWM[2],
+                  dR[3] + vy * mu0 + vWM[3], dR[4] + vy * mu1 + vWM[4], dR[5] + vy * mu2 + vWM[5],
+                  dR[6] + vz * mu0 + vWM[6], dR[7] + vz * mu1 + vWM[7], dR[8] + vz * mu2 + vWM[8])
+            dt0 += vx
+            dt1 += vy
+            dt2 += vz
+            vM = _mtm3(R, vW)
+            # M = Rq diag(s)
+            g_scales[i, 0] = vM[0] * q00 + vM[3] * q10 + vM[6] * q20
+            g_scales[i, 1] = vM[1] * q01 + vM[4] * q11 + vM[7] * q21
+            g_scales[i, 2] = vM[2] * q02 + vM[5] * q12 + vM[8] * q22
+            G_00, G_01, G_02 = vM[0] * s0, vM[1] * s1, vM[2] * s2
+            G_10, G_11, G_12 = vM[3] * s0, vM[4] * s1, vM[5] * s2
+            G_20, G_21, G_22 = vM[6] * s0, vM[7] * s1, vM[8] * s2
+            w, xq, yq, zq = qw, qx, qy, qz
+            vqw = 2.0 * (-zq * G_01 + yq * G_02 + zq * G_10 - xq * G_12 - yq * G_20 + xq * G_21)
+            vqx = 2.0 * (yq * G_01 + zq * G_02 + yq * G_10 - 2.0 * xq * G_11 - w * G_12 + zq * G_20 + w * G_21
+                         - 2.0 * xq * G_22)
+            vqy = 2.0 * (-2.0 * yq * G_00 + xq * G_01 + w * G_02 + xq * G_10 + zq * G_12 - w * G_20 + zq * G_21
+                         - 2.0 * yq * G_22)
+            vqz = 2.0 * (-2.0 * zq * G_00 - w * G_01 + xq * G_02 + w * G_10 - 2.0 * zq * G_11 + yq * G_12
+                         + xq * G_20 + yq * G_21)
+            dot = w * vqw + xq * vqx + yq * vqy + zq * vqz
+            g_quats[i, 0] = (vqw - w * dot) / qn
+            g_quats[i, 1] = (vqx - xq * dot) / qn
+            g_quats[i, 2] = (vqy - yq * dot) / qn
+            g_quats[i, 3] = (vqz - zq * dot) / qn
+        for m in range(9):
+            g_pose[ch, m] = dR[m]
+        g_pose[ch, 9] = dt0
+        g_pose[ch, 10] = dt1
+        g_pose[ch, 11] = dt2
 
 
 # --------------------------------------------------------------------------- binning
