@@ -269,25 +269,9 @@ def _mm3(A, B):
 
 
 @njit(inline="always")
-def _mtm3(A, B):
-    """A^T @ B of row-major 9-tuples."""
-    return (A[0] * B[0] + A[3] * B[3] + A[6] * B[6], A[0] * B[1] + A[3] * B[4] + A[6] * B[7],
-            A[0] * B[2] + A[3] * B[5] + A[6] * B[8],
-            A[1] * B[0] + A[4] * B[3] + A[7] * B[6], A[1] * B[1] + A[4] * B[4] + A[7] * B[7],
-            A[1] * B[2] + A[4] * B[5] + A[7] * B[8],
-            A[2] * B[0] + A[5] * B[3] + A[8] * B[6], A[2] * B[1] + A[5] * B[4] + A[8] * B[7],
-            A[2] * B[2] + A[5] * B[5] + A[8] * B[8])
-
-
-@njit(inline="always")
-def _mmt3(A, B):
-    """A @ B^T of row-major 9-tuples."""
-    return (A[0] * B[0] + A[1] * B[1] + A[2] * B[2], A[0] * B[3] + A[1] * B[4] + A[2] * B[5],
-            A[0] * B[6] + A[1] * B[7] + A[2] * B[8],
-            A[3] * B[0] + A[4] * B[1] + A[5] * B[2], A[3] * B[3] + A[4] * B[4] + A[5] * B[5],
-            A[3] * B[6] + A[4] * B[7] + A[5] * B[8],
-            A[6] * B[0] + A[7] * B[1] + A[8] * B[2], A[6] * B[3] + A[7] * B[4] + A[8] * B[5],
-            A[6] * B[6] + A[7] * B[7] + A[8] * B[8])
+def _t3(A):
+    """Transpose of a row-major 9-tuple (a reordering: no arithmetic)."""
+    return (A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8])
 
 
 @njit(parallel=True, **_OPTS)
@@ -418,14 +402,14 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
             g_means[i, 1] = R[1] * vx + R[4] * vy + R[7] * vz
             g_means[i, 2] = R[2] * vx + R[5] * vy + R[8] * vz
             # W = R M: dR += vp mu^T + vW M^T, dM = R^T vW
-            vWM = _mmt3(vW, M)
+            vWM = _mm3(vW, _t3(M))
             dR = (dR[0] + vx * mu0 + vWM[0], dR[1] + vx * mu1 + vWM[1], dR[2] + vx * mu2 + vWM[2],
                   dR[3] + vy * mu0 + vWM[3], dR[4] + vy * mu1 + vWM[4], dR[5] + vy * mu2 + vWM[5],
                   dR[6] + vz * mu0 + vWM[6], dR[7] + vz * mu1 + vWM[7], dR[8] + vz * mu2 + vWM[8])
             dt0 += vx
             dt1 += vy
             dt2 += vz
-            vM = _mtm3(R, vW)
+            vM = _mm3(_t3(R), vW)
             # M = Rq diag(s)
             g_scales[i, 0] = vM[0] * q00 + vM[3] * q10 + vM[6] * q20
             g_scales[i, 1] = vM[1] * q01 + vM[4] * q11 + vM[7] * q21
