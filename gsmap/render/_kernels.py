@@ -132,6 +132,23 @@ def _quat_rot(qw, qx, qy, qz):
             2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
 
 
+@njit(inline="always")
+def _mm3(A, B):
+    """A @ B of 3x3 matrices held as row-major 9-tuples (kept in registers, not memory)."""
+    return (A[0] * B[0] + A[1] * B[3] + A[2] * B[6], A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
+            A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
+            A[3] * B[0] + A[4] * B[3] + A[5] * B[6], A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
+            A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
+            A[6] * B[0] + A[7] * B[3] + A[8] * B[6], A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
+            A[6] * B[2] + A[7] * B[5] + A[8] * B[8])
+
+
+@njit(inline="always")
+def _t3(A):
+    """Transpose of a row-major 9-tuple (a reordering: no arithmetic)."""
+    return (A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8])
+
+
 @njit(parallel=True, **_OPTS)
 def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, near, far, antialiased,
                    colors, rows, radii):
@@ -147,11 +164,12 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
     lxn = (cx + 0.5) / fx + 0.3 * tanx
     lyp = (H - (cy + 0.5)) / fy + 0.3 * tany
     lyn = (cy + 0.5) / fy + 0.3 * tany
+    R = (Rcw[0, 0], Rcw[0, 1], Rcw[0, 2], Rcw[1, 0], Rcw[1, 1], Rcw[1, 2], Rcw[2, 0], Rcw[2, 1], Rcw[2, 2])
     for i in prange(n):
         mx, my, mz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
-        x = Rcw[0, 0] * mx + Rcw[0, 1] * my + Rcw[0, 2] * mz + tcw[0]
-        y = Rcw[1, 0] * mx + Rcw[1, 1] * my + Rcw[1, 2] * mz + tcw[1]
-        z = Rcw[2, 0] * mx + Rcw[2, 1] * my + Rcw[2, 2] * mz + tcw[2]
+        x = R[0] * mx + R[1] * my + R[2] * mz + tcw[0]
+        y = R[3] * mx + R[4] * my + R[5] * mz + tcw[1]
+        z = R[6] * mx + R[7] * my + R[8] * mz + tcw[2]
         for c in range(PK):
             rows[i, c] = ZERO
         rows[i, P_Z] = z
@@ -162,18 +180,8 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         _, _, _, _, _, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
             np.float64(quats[i, 0]), np.float64(quats[i, 1]), np.float64(quats[i, 2]), np.float64(quats[i, 3]))
         sx, sy, sz = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
-        m00, m01, m02 = q00 * sx, q01 * sy, q02 * sz
-        m10, m11, m12 = q10 * sx, q11 * sy, q12 * sz
-        m20, m21, m22 = q20 * sx, q21 * sy, q22 * sz
-        w00 = Rcw[0, 0] * m00 + Rcw[0, 1] * m10 + Rcw[0, 2] * m20
-        w01 = Rcw[0, 0] * m01 + Rcw[0, 1] * m11 + Rcw[0, 2] * m21
-        w02 = Rcw[0, 0] * m02 + Rcw[0, 1] * m12 + Rcw[0, 2] * m22
-        w10 = Rcw[1, 0] * m00 + Rcw[1, 1] * m10 + Rcw[1, 2] * m20
-        w11 = Rcw[1, 0] * m01 + Rcw[1, 1] * m11 + Rcw[1, 2] * m21
-        w12 = Rcw[1, 0] * m02 + Rcw[1, 1] * m12 + Rcw[1, 2] * m22
-        w20 = Rcw[2, 0] * m00 + Rcw[2, 1] * m10 + Rcw[2, 2] * m20
-        w21 = Rcw[2, 0] * m01 + Rcw[2, 1] * m11 + Rcw[2, 2] * m21
-        w22 = Rcw[2, 0] * m02 + Rcw[2, 1] * m12 + Rcw[2, 2] * m22
+        M = (q00 * sx, q01 * sy, q02 * sz, q10 * sx, q11 * sy, q12 * sz, q20 * sx, q21 * sy, q22 * sz)
+        Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
         rz = 1.0 / z
         tx = z * min(lxp, max(-lxn, x * rz))
         ty = z * min(lyp, max(-lyn, y * rz))
@@ -181,12 +189,12 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         j02 = -fx * tx * rz * rz
         j11 = fy * rz
         j12 = -fy * ty * rz * rz
-        a0 = j00 * w00 + j02 * w20
-        a1 = j00 * w01 + j02 * w21
-        a2 = j00 * w02 + j02 * w22
-        b0 = j11 * w10 + j12 * w20
-        b1 = j11 * w11 + j12 * w21
-        b2 = j11 * w12 + j12 * w22
+        a0 = j00 * Wm[0] + j02 * Wm[6]
+        a1 = j00 * Wm[1] + j02 * Wm[7]
+        a2 = j00 * Wm[2] + j02 * Wm[8]
+        b0 = j11 * Wm[3] + j12 * Wm[6]
+        b1 = j11 * Wm[4] + j12 * Wm[7]
+        b2 = j11 * Wm[5] + j12 * Wm[8]
         c00 = a0 * a0 + a1 * a1 + a2 * a2
         c01 = a0 * b0 + a1 * b1 + a2 * b2
         c11 = b0 * b0 + b1 * b1 + b2 * b2
@@ -257,23 +265,6 @@ def rows_from_projection(xy, conic, opac, depth, rows):
         rows[i, P_Z] = depth[i]
 
 
-@njit(inline="always")
-def _mm3(A, B):
-    """A @ B of 3x3 matrices held as row-major 9-tuples (kept in registers, not memory)."""
-    return (A[0] * B[0] + A[1] * B[3] + A[2] * B[6], A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
-            A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
-            A[3] * B[0] + A[4] * B[3] + A[5] * B[6], A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
-            A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
-            A[6] * B[0] + A[7] * B[3] + A[8] * B[6], A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
-            A[6] * B[2] + A[7] * B[5] + A[8] * B[8])
-
-
-@njit(inline="always")
-def _t3(A):
-    """Transpose of a row-major 9-tuple (a reordering: no arithmetic)."""
-    return (A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8])
-
-
 @njit(parallel=True, **_OPTS)
 def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, antialiased, vis,
                 v_xy, v_geom, g_means, g_quats, g_scales, g_opac, g_pose):
@@ -285,7 +276,6 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
     9-tuples, so the whole chain stays in registers."""
     n = vis.shape[0]
     nch = NCH_POSE
-    g_pose[:, :] = 0.0
     R = (Rcw[0, 0], Rcw[0, 1], Rcw[0, 2], Rcw[1, 0], Rcw[1, 1], Rcw[1, 2], Rcw[2, 0], Rcw[2, 1], Rcw[2, 2])
     tanx = 0.5 * W / fx
     tany = 0.5 * H / fy
@@ -293,6 +283,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
     lxn = (cx + 0.5) / fx + 0.3 * tanx
     lyp = (H - (cy + 0.5)) / fy + 0.3 * tany
     lyn = (cy + 0.5) / fy + 0.3 * tany
+    Rt = _t3(R)
     for ch in prange(nch):
         dR = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         dt0 = 0.0
@@ -409,7 +400,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
             dt0 += vx
             dt1 += vy
             dt2 += vz
-            vM = _mm3(_t3(R), vW)
+            vM = _mm3(Rt, vW)
             # M = Rq diag(s)
             g_scales[i, 0] = vM[0] * q00 + vM[3] * q10 + vM[6] * q20
             g_scales[i, 1] = vM[1] * q01 + vM[4] * q11 + vM[7] * q21
