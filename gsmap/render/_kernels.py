@@ -149,6 +149,14 @@ def _t3(A):
     return (A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8])
 
 
+@njit(inline="always")
+def _jw_rows(j00, j02, j11, j12, Wm):
+    """Rows a, b of J Wm for the projection Jacobian J = [[j00, 0, j02], [0, j11, j12]]:
+    cov2d = (a.a, a.b; a.b, b.b)."""
+    return (j00 * Wm[0] + j02 * Wm[6], j00 * Wm[1] + j02 * Wm[7], j00 * Wm[2] + j02 * Wm[8],
+            j11 * Wm[3] + j12 * Wm[6], j11 * Wm[4] + j12 * Wm[7], j11 * Wm[5] + j12 * Wm[8])
+
+
 @njit(parallel=True, **_OPTS)
 def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, near, far, antialiased,
                    colors, rows, radii):
@@ -189,12 +197,7 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         j02 = -fx * tx * rz * rz
         j11 = fy * rz
         j12 = -fy * ty * rz * rz
-        a0 = j00 * Wm[0] + j02 * Wm[6]
-        a1 = j00 * Wm[1] + j02 * Wm[7]
-        a2 = j00 * Wm[2] + j02 * Wm[8]
-        b0 = j11 * Wm[3] + j12 * Wm[6]
-        b1 = j11 * Wm[4] + j12 * Wm[7]
-        b2 = j11 * Wm[5] + j12 * Wm[8]
+        a0, a1, a2, b0, b1, b2 = _jw_rows(j00, j02, j11, j12, Wm)
         c00 = a0 * a0 + a1 * a1 + a2 * a2
         c01 = a0 * b0 + a1 * b1 + a2 * b2
         c11 = b0 * b0 + b1 * b1 + b2 * b2
@@ -314,12 +317,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
             j02 = -fx * tx * rz * rz
             j11 = fy * rz
             j12 = -fy * ty * rz * rz
-            a0 = j00 * Wm[0] + j02 * Wm[6]
-            a1 = j00 * Wm[1] + j02 * Wm[7]
-            a2 = j00 * Wm[2] + j02 * Wm[8]
-            b0 = j11 * Wm[3] + j12 * Wm[6]
-            b1 = j11 * Wm[4] + j12 * Wm[7]
-            b2 = j11 * Wm[5] + j12 * Wm[8]
+            a0, a1, a2, b0, b1, b2 = _jw_rows(j00, j02, j11, j12, Wm)
             c00 = a0 * a0 + a1 * a1 + a2 * a2
             c01 = a0 * b0 + a1 * b1 + a2 * b2
             c11 = b0 * b0 + b1 * b1 + b2 * b2
