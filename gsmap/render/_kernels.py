@@ -5,10 +5,13 @@ Layout conventions
 ------------------
 * The compositing works on the n visible Gaussians, indexed by depth rank 0..n-1.
 * ``pack`` [n, PK] float32 rows, in depth order, hold everything the compositing reads
-  about one Gaussian (one 64-byte cache line):  mx my A B C o z r g b ex ey _ _ _ _
+  about one Gaussian (one 64-byte cache line):  mx my A B C o z r g b ex ey a2 b2 c2 lo
   where (A, B, C) is the conic (power = 0.5(A dx^2 + C dy^2) + B dx dy), z the depth
   channel, and ex, ey = sqrt(q cov_xx), sqrt(q cov_yy) the half extents of the ellipse
   where alpha >= 1/255 (q = 2 ln(o / (1/255)) + margin bounds its Mahalanobis^2).
+  (a2, b2, c2) = -log2(e) (A/2, B, C/2) and lo = log2(o) put the opacity and the change
+  of base into the exponent: alpha = o exp(-power) = 2^(a2 dx^2 + c2 dy^2 + b2 dx dy + lo),
+  two multiplies fewer per pixel.
   ``perm`` [n] maps a depth rank (row of pack) to the Gaussian's index among all N.
 * Tiles are 16x16 pixels, id = ty * ntx + tx; ``tile_start`` [ntiles+1] offsets into
   ``ids`` (depth ranks, ascending inside each tile).
@@ -43,17 +46,16 @@ ZERO = np.float32(0.0)
 TS = 16
 PK = 16  # floats per packed Gaussian
 # columns of a packed row
-P_MX, P_MY, P_A, P_B, P_C, P_O, P_Z, P_R, P_G, P_BL, P_EX, P_EY = range(12)
+P_MX, P_MY, P_A, P_B, P_C, P_O, P_Z, P_R, P_G, P_BL, P_EX, P_EY, P_A2, P_B2, P_C2, P_LO = range(16)
 NG = 12  # per-Gaussian gradient slots: mx my A B C o z r g b |mx| |my|
 NCH_POSE = 64  # chunks of the projection VJP, each with its own pose-gradient sum
 PREFETCH = 8  # intersections ahead whose packed row the compositing loops prefetch
 
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
 
-LOG2E_NEG = np.float32(-1.4426950408889634)
+NLOG2E = -1.4426950408889634  # -log2(e)
+LN255 = math.log(255.0)
 T_LO = np.float32(-126.0)
-F128 = np.float32(128.0)
-F128_5 = np.float32(128.5)
 # 2^x ~ 1 + x (E1 + x (E2 + ... x E6)) on [-1/2, 1/2]: a degree-6 fit for the least maximum
 # relative error (1e-8 in float64, 1e-7 evaluated in float32: as good as float32 gets)
 E1, E2, E3, E4, E5, E6 = (np.float32(v) for v in (0.6931471824645996, 0.2402263730764389, 0.055503472685813904,
@@ -107,16 +109,18 @@ def _prefetch_row3_w(typingctx, arr, w, i):
 
 
 @njit(inline="always")
-def exp_neg(p):
-    """exp(-p) in float32 for p >= 0 (relative error ~1e-7), branch-free so that loops
-    over pixels vectorise: 2^t with t = -p log2(e) split into round(t) (exponent bits)
-    and a degree-6 polynomial of the remainder.  Returns ~0 for p > 87."""
-    t = max(p * LOG2E_NEG, T_LO)
-    t = min(t, ZERO)
-    i = np.int32(t + F128_5)  # round(t) + 128; the +128 makes truncation a floor
-    x = t - (np.float32(i) - F128)
-    poly = ONE + x * (E1 + x * (E2 + x * (E3 + x * (E4 + x * (E5 + x * E6)))))
-    return poly * _bits_to_f32(np.int32((i - np.int32(1)) << np.int32(23)))  # 2^round(t): exponent bits
+def exp2_clamped(t):
+    """2^t in float32 for t <= 0 (relative error ~1e-7), branch-free so that loops over
+    pixels vectorise; t is clamped to [-126, 0] first.  2^t = 2^r 2^x with r = rint(t)
+    (exponent bits) and x = t - r in [-1/2, 1/2] (polynomial, evaluated as Estrin's
+    scheme: its dependency chain is shorter than Horner's, and the compositing loops wait
+    on this chain)."""
+    t = min(max(t, T_LO), ZERO)
+    r = np.rint(t)
+    x = t - r
+    x2 = x * x
+    poly = (ONE + E1 * x) + x2 * ((E2 + E3 * x) + x2 * ((E4 + E5 * x) + x2 * E6))
+    return poly * _bits_to_f32(np.int32((np.int32(r) + np.int32(127)) << np.int32(23)))
 
 
 # --------------------------------------------------------------------------- projection
@@ -212,7 +216,8 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
             o = o * math.sqrt(max(0.0, det_orig / det))
         if o < 1.0 / 255.0:
             continue
-        ext = min(3.33, math.sqrt(2.0 * math.log(o * 255.0)))
+        ln255o = math.log(o * 255.0)
+        ext = min(3.33, math.sqrt(2.0 * ln255o))
         rx = math.ceil(ext * math.sqrt(c00))
         ry = math.ceil(ext * math.sqrt(c11))
         if rx <= 0 and ry <= 0:
@@ -221,7 +226,7 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         v = fy * y * rz + cy
         if u + 0.5 + rx <= 0 or u + 0.5 - rx >= W or v + 0.5 + ry <= 0 or v + 0.5 - ry >= H:
             continue
-        _write_row(rows, i, u, v, c11 / det, -c01 / det, c00 / det, o)
+        _write_row(rows, i, u, v, c11 / det, -c01 / det, c00 / det, o, ln255o)
         if colors.shape[0]:
             rows[i, P_R] = colors[i, 0]
             rows[i, P_G] = colors[i, 1]
@@ -231,9 +236,10 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
 
 
 @njit(inline="always")
-def _write_row(rows, i, u, v, A64, B64, C64, o64):
-    """Means, conic, opacity and ellipse half extents of row i, rounded to float32 first
-    (the extents are computed from the float32 values the compositing uses)."""
+def _write_row(rows, i, u, v, A64, B64, C64, o64, ln255o):
+    """Means, conic, opacity, ellipse half extents and the exponent's coefficients of row
+    i, rounded to float32 first (the extents are computed from the float32 conic the
+    compositing uses; ln255o = ln(255 o64) only sizes them, with a margin)."""
     A = np.float32(A64)
     B = np.float32(B64)
     C = np.float32(C64)
@@ -244,10 +250,14 @@ def _write_row(rows, i, u, v, A64, B64, C64, o64):
     rows[i, P_B] = B
     rows[i, P_C] = C
     rows[i, P_O] = o
+    rows[i, P_A2] = np.float32(A64 * (0.5 * NLOG2E))
+    rows[i, P_B2] = np.float32(B64 * NLOG2E)
+    rows[i, P_C2] = np.float32(C64 * (0.5 * NLOG2E))
+    rows[i, P_LO] = np.float32((ln255o - LN255) * -NLOG2E)  # log2(o)
     detc = A * C - B * B
     q = np.float32(0.0)
     if o >= ALPHA_THR:
-        q = np.float32(2.0) * np.log(o * np.float32(255.0))
+        q = np.float32(2.0 * ln255o)
         q = q * np.float32(1.001) + np.float32(0.05)  # margin: superset of alpha >= 1/255
     if A > 0 and detc > 0:  # half extents of the ellipse: sqrt(q cov_xx), sqrt(q cov_yy)
         rows[i, P_EX] = np.sqrt(q * C / detc)
@@ -264,7 +274,9 @@ def rows_from_projection(xy, conic, opac, depth, rows):
     for i in prange(xy.shape[0]):
         for c in range(PK):
             rows[i, c] = ZERO
-        _write_row(rows, i, xy[i, 0], xy[i, 1], conic[i, 0], conic[i, 1], conic[i, 2], opac[i])
+        o = np.float64(opac[i])
+        _write_row(rows, i, xy[i, 0], xy[i, 1], conic[i, 0], conic[i, 1], conic[i, 2], o,
+                   math.log(o * 255.0) if o > 0 else -200.0)
         rows[i, P_Z] = depth[i]
 
 
@@ -676,10 +688,10 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
         g = ids[k]
         mx = pack[g, P_MX]
         my = pack[g, P_MY]
-        A = pack[g, P_A]
-        B = pack[g, P_B]
-        C = pack[g, P_C]
-        o = pack[g, P_O]
+        A2 = pack[g, P_A2]
+        B2 = pack[g, P_B2]
+        C2 = pack[g, P_C2]
+        lo = pack[g, P_LO]
         cz = pack[g, P_Z]
         cr = pack[g, P_R]
         cg = pack[g, P_G]
@@ -706,11 +718,11 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
             for p in range(pa, pb):
                 dx = mx - st[F_PX + p]
                 dy = my - st[F_PY + p]
-                power = HALF * (A * dx * dx + C * dy * dy) + B * dx * dy
-                a = min(ALPHA_MAX, o * exp_neg(power))
+                tn = A2 * dx * dx + C2 * dy * dy + B2 * dx * dy  # -log2(e) power
+                a = min(ALPHA_MAX, exp2_clamped(tn + lo))
                 Tp = st[F_T + p]
                 nT = Tp * (ONE - a)
-                valid = (power >= ZERO) & (a >= ALPHA_THR) & (Tp > ZERO)
+                valid = (tn <= ZERO) & (a >= ALPHA_THR) & (Tp > ZERO)
                 comp = valid & (nT > T_MIN)
                 stop = valid & (nT <= T_MIN)
                 w = (a * Tp) if comp else ZERO
@@ -884,6 +896,10 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
         cg = pack[g, P_G]
         cb = pack[g, P_BL]
         kf = np.float32(k - k0)
+        A2 = pack[g, P_A2]
+        B2 = pack[g, P_B2]
+        C2 = pack[g, P_C2]
+        lo = pack[g, P_LO]
         gmx = ZERO
         gmy = ZERO
         gA = ZERO
@@ -919,11 +935,10 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
             for p in range(pa, pb):
                 dx = mx - st[B_PX + p]
                 dy = my - st[B_PY + p]
-                power = HALF * (A * dx * dx + C * dy * dy) + B * dx * dy
-                vis = exp_neg(power)
-                araw = o * vis
+                tn = A2 * dx * dx + C2 * dy * dy + B2 * dx * dy  # -log2(e) power
+                araw = exp2_clamped(tn + lo)  # o exp(-power)
                 a = min(ALPHA_MAX, araw)
-                vf = np.float32((kf <= st[B_L + p]) & (power >= ZERO) & (a >= ALPHA_THR))
+                vf = np.float32((kf <= st[B_L + p]) & (tn <= ZERO) & (a >= ALPHA_THR))
                 ra = ONE / (ONE - a)
                 Tc = st[B_T + p]
                 Tp = Tc * ra  # transmittance in front of this Gaussian
@@ -941,9 +956,11 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 s1 = st[B_S1 + p]
                 s2 = st[B_S2 + p]
                 s3 = st[B_S3 + p]
-                va = ((cr * Tp - s0 * ra) * f0 + (cg * Tp - s1 * ra) * f1
-                      + (cb * Tp - s2 * ra) * f2 + (cz * Tp - s3 * ra) * f3
-                      + ra * st[B_VA + p])
+                # dL/da = Tp (c . f) - (S . f - T_final dL/dalpha) / (1 - a); the dot
+                # products need no alpha, so they overlap the exp and the division
+                d_col = cr * f0 + cg * f1 + cb * f2 + cz * f3
+                d_s = s0 * f0 + s1 * f1 + s2 * f2 + s3 * f3 - st[B_VA + p]
+                va = Tp * d_col - ra * d_s
                 st[B_S0 + p] = s0 + wv * cr
                 st[B_S1 + p] = s1 + wv * cg
                 st[B_S2 + p] = s2 + wv * cb
@@ -951,7 +968,7 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 cm = vf * np.float32(araw <= ALPHA_MAX)  # no gradient through the clamp
                 vam = va * cm
                 st[B_X1 + p] = -a * vam
-                st[B_X2 + p] = vis * vam
+                st[B_X2 + p] = araw * vam  # o dL/do: divided by o below
             for p in range(pa, pb):
                 dx = mx - st[B_PX + p]
                 dy = my - st[B_PY + p]
@@ -972,7 +989,7 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
             buf[w, g, 2] += gA
             buf[w, g, 3] += gB
             buf[w, g, 4] += gC
-            buf[w, g, 5] += go
+            buf[w, g, 5] += go / o
             buf[w, g, 6] += gz
             buf[w, g, 7] += gr
             buf[w, g, 8] += gg
