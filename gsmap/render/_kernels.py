@@ -805,9 +805,11 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
         g_col[ci, 2] = buf[0, j, 9]
 
 
-NPB = 15  # backward planes: T (running), last, S r g b z, dL/dfeat r g b z, T_final dL/dalpha, pixel x, y,
-#   and two per-pixel terms handed from the state pass to the geometry-gradient pass
-(B_T, B_L, B_S0, B_S1, B_S2, B_S3, B_F0, B_F1, B_F2, B_F3, B_VA, B_PX, B_PY, B_X1, B_X2) = [np.uint64(256 * i) for i in range(15)]
+NPB = 11  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y, and two per-pixel terms
+#   handed from the state pass to the geometry-gradient pass.  SF = S . dL/dfeat - T_final dL/dalpha, S the
+#   colour and depth composited behind the current Gaussian: dL/dfeat is fixed per pixel, so the dot product
+#   is accumulated instead of S's four channels
+(B_T, B_L, B_SF, B_F0, B_F1, B_F2, B_F3, B_PX, B_PY, B_X1, B_X2) = [np.uint64(256 * i) for i in range(11)]
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
@@ -855,7 +857,7 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 st[B_F1 + p] = vg
                 st[B_F2 + p] = vb
                 st[B_F3 + p] = vz
-                st[B_VA + p] = Tf * va  # d alpha / d a_i = T_final / (1 - a_i)
+                st[B_SF + p] = -(Tf * va)  # d alpha / d a_i = T_final / (1 - a_i); S = 0
             else:
                 st[B_T + p] = ONE
                 st[B_L + p] = -ONE
@@ -863,11 +865,7 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 st[B_F1 + p] = ZERO
                 st[B_F2 + p] = ZERO
                 st[B_F3 + p] = ZERO
-                st[B_VA + p] = ZERO
-            st[B_S0 + p] = ZERO
-            st[B_S1 + p] = ZERO
-            st[B_S2 + p] = ZERO
-            st[B_S3 + p] = ZERO
+                st[B_SF + p] = ZERO
     if kmax < 0:
         return
     for hh in range(2):  # last composited Gaussian of each half row
@@ -952,19 +950,12 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
                 gg += wv * f1
                 gb += wv * f2
                 gz += wv * f3
-                s0 = st[B_S0 + p]
-                s1 = st[B_S1 + p]
-                s2 = st[B_S2 + p]
-                s3 = st[B_S3 + p]
-                # dL/da = Tp (c . f) - (S . f - T_final dL/dalpha) / (1 - a); the dot
-                # products need no alpha, so they overlap the exp and the division
+                # dL/da = Tp (c . f) - SF / (1 - a); c . f needs no alpha, so it overlaps
+                # the exp and the division
                 d_col = cr * f0 + cg * f1 + cb * f2 + cz * f3
-                d_s = s0 * f0 + s1 * f1 + s2 * f2 + s3 * f3 - st[B_VA + p]
-                va = Tp * d_col - ra * d_s
-                st[B_S0 + p] = s0 + wv * cr
-                st[B_S1 + p] = s1 + wv * cg
-                st[B_S2 + p] = s2 + wv * cb
-                st[B_S3 + p] = s3 + wv * cz
+                sf = st[B_SF + p]
+                va = Tp * d_col - ra * sf
+                st[B_SF + p] = sf + wv * d_col
                 cm = vf * np.float32(araw <= ALPHA_MAX)  # no gradient through the clamp
                 vam = va * cm
                 st[B_X1 + p] = -a * vam
