@@ -585,21 +585,48 @@ def _box(mx, my, ex, ey, x0, x1, y0, y1):
     return r0, r1, (0 if c0 < x0 + 8 else 8), (8 if c1 < x0 + 8 else 16)
 
 
+@njit(**_OPTS)
 def make_schedule(tile_cost, nworkers):
-    """Static balanced schedule: tiles sorted by estimated cost, dealt to the workers in
-    snake order (0,1,..,n-1,n-1,..,0,...).  Returns (sched [ntiles], wstart [nw+1])."""
+    """Static balanced schedule: tiles sorted by estimated cost (stable), dealt to the
+    workers in snake order (0,1,..,n-1,n-1,..,0,...).  Returns (sched [ntiles], wstart
+    [nw+1]): worker w runs tiles sched[wstart[w]:wstart[w+1]], costliest first."""
     nt = tile_cost.shape[0]
-    order = np.argsort(-tile_cost, kind="stable").astype(np.int64)
-    pos = np.arange(nt)
-    rnd = pos // nworkers
-    r = pos % nworkers
-    worker = np.where(rnd % 2 == 0, r, nworkers - 1 - r)
-    by_w = np.argsort(worker, kind="stable")
-    sched = order[by_w]
+    order = np.argsort(-tile_cost, kind="mergesort")
+    worker = np.empty(nt, np.int64)
     wstart = np.zeros(nworkers + 1, np.int64)
-    wstart[1:] = np.cumsum(np.bincount(worker, minlength=nworkers))
+    for p in range(nt):
+        r = p % nworkers
+        w = r if (p // nworkers) % 2 == 0 else nworkers - 1 - r
+        worker[p] = w
+        wstart[w + 1] += 1
+    for w in range(nworkers):
+        wstart[w + 1] += wstart[w]
+    fill = wstart[:-1].copy()
+    sched = np.empty(nt, np.int64)
+    for p in range(nt):
+        w = worker[p]
+        sched[fill[w]] = order[p]
+        fill[w] += 1
     return sched, wstart
 
+
+@njit(**_OPTS)
+def visible_depth_keys(radii, rows):
+    """Indices of the visible Gaussians (radii [N,2] > 0), ascending, and their depths'
+    float32 bits as uint32 sort keys (depth >= near > 0, so the bits sort like the values)."""
+    N = radii.shape[0]
+    n = 0
+    for i in range(N):
+        n += 1 if radii[i, 0] > 0 else 0
+    vis = np.empty(n, np.int64)
+    z = np.empty(n, np.float32)
+    j = 0
+    for i in range(N):
+        if radii[i, 0] > 0:
+            vis[j] = i
+            z[j] = rows[i, P_Z]
+            j += 1
+    return vis, z.view(np.uint32)
 
 
 @njit(parallel=True, **_OPTS)

@@ -79,9 +79,8 @@ def _frame(rows, radii, W, H, cam_args) -> _Frame:
     fr.ntx = (W + TILE_SIZE - 1) // TILE_SIZE
     fr.nty = (H + TILE_SIZE - 1) // TILE_SIZE
     fr.rows, fr.radii = rows, radii
-    fr.vis = np.flatnonzero(radii[:, 0] > 0)
-    # depth >= near > 0 on visible Gaussians, so the float bits sort like the values
-    fr.order = K.radix_argsort_u32(rows[fr.vis, K.P_Z].view(np.uint32))
+    fr.vis, keys = K.visible_depth_keys(radii, rows)
+    fr.order = K.radix_argsort_u32(keys)
     return fr
 
 
