@@ -28,6 +28,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from safetensors.torch import save_file  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -297,17 +298,19 @@ t0 = time.perf_counter()
 import torch
 t1 = time.perf_counter()
 sys.path.insert(0, {root!r})
-d = torch.load({scene!r}, weights_only=True)
+from safetensors.torch import load_file
+d = load_file({scene!r})
+G = [d[k] for k in ("means", "quats", "scales", "opacities", "colors")]
 t2 = time.perf_counter()
 from gsmap.render import Gaussians, Camera, rasterize, render_rgbd
-g = Gaussians(*d["g"]); cam = Camera(d["K"], d["T"], d["W"], d["H"])
+g = Gaussians(*G); cam = Camera(d["K"], d["T"], 1242, 375)
 r = render_rgbd(g, cam, backend="cpu")
 t3 = time.perf_counter()
 r = render_rgbd(g, cam, backend="cpu")
 t4 = time.perf_counter()
 out = dict(import_torch_s=t1 - t0, import_render_plus_first_render_s=t3 - t2, second_render_s=t4 - t3)
 if {bwd}:
-    ps = [t.clone().requires_grad_() for t in d["g"]]
+    ps = [t.clone().requires_grad_() for t in G]
     t5 = time.perf_counter()
     r = rasterize(Gaussians(*ps), cam, backend="cpu")
     (r.rgb.sum() + r.depth.sum()).backward()
@@ -442,10 +445,10 @@ def main(argv=None):
 
     # start-up (fresh processes)
     with tempfile.TemporaryDirectory() as td:
-        scene_file = os.path.join(td, "scene.pt")
+        scene_file = os.path.join(td, "scene.safetensors")
         g = scenes[N300]
-        torch.save({"g": [g.means, g.quats, g.scales, g.opacities, g.colors], "K": full.K, "T": full.T_cam_world,
-                    "W": 1242, "H": 375}, scene_file)
+        save_file({"means": g.means, "quats": g.quats, "scales": g.scales, "opacities": g.opacities,
+                   "colors": g.colors, "K": full.K, "T": full.T_cam_world}, scene_file)
         warm = [subprocess_json(_SUB_FIRST.format(root=str(ROOT), scene=scene_file, bwd=False)) for _ in range(3)]
         w = sorted(warm, key=lambda d: d["import_render_plus_first_render_s"])[1]
         res["first_render_s_fresh_process"] = round(w["import_render_plus_first_render_s"], 3)
