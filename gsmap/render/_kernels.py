@@ -161,6 +161,27 @@ def _jw_rows(j00, j02, j11, j12, Wm):
             j11 * Wm[3] + j12 * Wm[6], j11 * Wm[4] + j12 * Wm[7], j11 * Wm[5] + j12 * Wm[8])
 
 
+@njit(inline="always")
+def _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn):
+    """EWA 2D covariance (before the low-pass) of the camera-frame point (x, y, z) whose
+    camera-frame factor is Wm (cov_cam = Wm Wm^T); the Jacobian's ray is clamped to the
+    limits lxp, lxn, lyp, lyn (1.3x the field of view, as gsplat).  Returns rz = 1/z, the
+    clamped tx, ty, the Jacobian entries j00, j02, j11, j12, the rows a, b of J Wm and
+    cov2d = (c00, c01, c11)."""
+    rz = 1.0 / z
+    tx = z * min(lxp, max(-lxn, x * rz))
+    ty = z * min(lyp, max(-lyn, y * rz))
+    j00 = fx * rz
+    j02 = -fx * tx * rz * rz
+    j11 = fy * rz
+    j12 = -fy * ty * rz * rz
+    a0, a1, a2, b0, b1, b2 = _jw_rows(j00, j02, j11, j12, Wm)
+    c00 = a0 * a0 + a1 * a1 + a2 * a2
+    c01 = a0 * b0 + a1 * b1 + a2 * b2
+    c11 = b0 * b0 + b1 * b1 + b2 * b2
+    return rz, tx, ty, j00, j02, j11, j12, a0, a1, a2, b0, b1, b2, c00, c01, c11
+
+
 @njit(parallel=True, **_OPTS)
 def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, near, far, antialiased,
                    colors, rows, radii):
@@ -194,17 +215,7 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         sx, sy, sz = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
         M = (q00 * sx, q01 * sy, q02 * sz, q10 * sx, q11 * sy, q12 * sz, q20 * sx, q21 * sy, q22 * sz)
         Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
-        rz = 1.0 / z
-        tx = z * min(lxp, max(-lxn, x * rz))
-        ty = z * min(lyp, max(-lyn, y * rz))
-        j00 = fx * rz
-        j02 = -fx * tx * rz * rz
-        j11 = fy * rz
-        j12 = -fy * ty * rz * rz
-        a0, a1, a2, b0, b1, b2 = _jw_rows(j00, j02, j11, j12, Wm)
-        c00 = a0 * a0 + a1 * a1 + a2 * a2
-        c01 = a0 * b0 + a1 * b1 + a2 * b2
-        c11 = b0 * b0 + b1 * b1 + b2 * b2
+        rz, _, _, _, _, _, _, _, _, _, _, _, _, c00, c01, c11 = _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn)
         det_orig = c00 * c11 - c01 * c01
         c00 += 0.3
         c11 += 0.3
@@ -318,21 +329,12 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
             s0, s1, s2 = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
             M = (q00 * s0, q01 * s1, q02 * s2, q10 * s0, q11 * s1, q12 * s2, q20 * s0, q21 * s1, q22 * s2)
             Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
-            rz = 1.0 / z
+            rz, tx, ty, j00, j02, j11, j12, a0, a1, a2, b0, b1, b2, c00, c01, c11 = _ewa_cov2d(
+                x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn)
             ux = x * rz
             uy = y * rz
-            clx = ux < -lxn or ux > lxp
+            clx = ux < -lxn or ux > lxp  # clamped: tx, ty do not depend on x, y
             cly = uy < -lyn or uy > lyp
-            tx = z * min(lxp, max(-lxn, ux))
-            ty = z * min(lyp, max(-lyn, uy))
-            j00 = fx * rz
-            j02 = -fx * tx * rz * rz
-            j11 = fy * rz
-            j12 = -fy * ty * rz * rz
-            a0, a1, a2, b0, b1, b2 = _jw_rows(j00, j02, j11, j12, Wm)
-            c00 = a0 * a0 + a1 * a1 + a2 * a2
-            c01 = a0 * b0 + a1 * b1 + a2 * b2
-            c11 = b0 * b0 + b1 * b1 + b2 * b2
             c00b = c00 + 0.3
             c11b = c11 + 0.3
             det = c00b * c11b - c01 * c01
