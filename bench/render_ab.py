@@ -74,17 +74,15 @@ def load_kernels(rev: str, tmp: Path, tag: str):
     return mod
 
 
-def _visible_depth_keys_numpy(radii, rows):
-    """What cpu.py computed in numpy before the kernels had visible_depth_keys."""
-    vis = np.flatnonzero(radii[:, 0] > 0)
-    return vis, rows[vis, 6].view(np.uint32)  # column 6: depth
-
-
 def _add_missing_helpers(mod) -> None:
     """Kernel modules older than the working tree's cpu.py lack helpers it calls; give them
     the numpy code the old cpu.py ran in their place, so the old revision is timed as it was."""
     if not hasattr(mod, "visible_depth_keys"):  # before session 7
-        mod.visible_depth_keys = _visible_depth_keys_numpy
+        def visible_depth_keys(radii, rows):
+            vis = np.flatnonzero(radii[:, 0] > 0)
+            return vis, rows[vis, mod.P_Z].view(np.uint32)
+
+        mod.visible_depth_keys = visible_depth_keys
 
 
 def interleaved(fns: dict, rounds: int) -> dict:

@@ -162,6 +162,17 @@ def _jw_rows(j00, j02, j11, j12, Wm):
 
 
 @njit(inline="always")
+def _ray_limits(W, H, fx, fy, cx, cy):
+    """Limits (x/z right, left, y/z down, up) of the ray the EWA Jacobian is evaluated at:
+    the image's extent plus 30 % of its half-width on each side, as gsplat (whose
+    principal point is ours + 0.5)."""
+    tanx = 0.5 * W / fx
+    tany = 0.5 * H / fy
+    return ((W - (cx + 0.5)) / fx + 0.3 * tanx, (cx + 0.5) / fx + 0.3 * tanx,
+            (H - (cy + 0.5)) / fy + 0.3 * tany, (cy + 0.5) / fy + 0.3 * tany)
+
+
+@njit(inline="always")
 def _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn):
     """EWA 2D covariance (before the low-pass) of the camera-frame point (x, y, z) whose
     camera-frame factor is Wm (cov_cam = Wm Wm^T); the Jacobian's ray is clamped to the
@@ -190,13 +201,7 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
     rows, zero for culled Gaussians except the depth) and radii [N,2] int32 (0 = culled).
     Rcw [3,3], tcw [3] float64."""
     n = means.shape[0]
-    # gsplat's principal point is ours + 0.5
-    tanx = 0.5 * W / fx
-    tany = 0.5 * H / fy
-    lxp = (W - (cx + 0.5)) / fx + 0.3 * tanx
-    lxn = (cx + 0.5) / fx + 0.3 * tanx
-    lyp = (H - (cy + 0.5)) / fy + 0.3 * tany
-    lyn = (cy + 0.5) / fy + 0.3 * tany
+    lxp, lxn, lyp, lyn = _ray_limits(W, H, fx, fy, cx, cy)
     R = (Rcw[0, 0], Rcw[0, 1], Rcw[0, 2], Rcw[1, 0], Rcw[1, 1], Rcw[1, 2], Rcw[2, 0], Rcw[2, 1], Rcw[2, 2])
     for i in prange(n):
         mx, my, mz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
@@ -303,12 +308,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
     n = vis.shape[0]
     nch = NCH_POSE
     R = (Rcw[0, 0], Rcw[0, 1], Rcw[0, 2], Rcw[1, 0], Rcw[1, 1], Rcw[1, 2], Rcw[2, 0], Rcw[2, 1], Rcw[2, 2])
-    tanx = 0.5 * W / fx
-    tany = 0.5 * H / fy
-    lxp = (W - (cx + 0.5)) / fx + 0.3 * tanx
-    lxn = (cx + 0.5) / fx + 0.3 * tanx
-    lyp = (H - (cy + 0.5)) / fy + 0.3 * tany
-    lyn = (cy + 0.5) / fy + 0.3 * tany
+    lxp, lxn, lyp, lyn = _ray_limits(W, H, fx, fy, cx, cy)
     Rt = _t3(R)
     for ch in prange(nch):
         dR = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
