@@ -59,8 +59,8 @@ def timed(fn, reps: int, warmup: int = 1):
     return float(np.median(wall) * 1e3), float(np.median(cpu) * 1e3), [round(w * 1e3, 1) for w in wall]
 
 
-STAGES = ("project_nograd", "radix_argsort_u32", "pack_sorted", "bin_gaussians", "make_schedule", "raster_fwd",
-          "raster_bwd", "project_bwd")
+STAGES = ("project_nograd", "visible_depth_keys", "radix_argsort_u32", "bin_gaussians", "make_schedule",
+          "raster_fwd", "raster_bwd", "project_bwd")
 
 
 class KernelTimer:
@@ -209,7 +209,9 @@ def leaf_params(g: Gaussians):
     return [t.detach().clone().requires_grad_() for t in (g.means, g.quats, g.scales, g.opacities, g.colors)]
 
 
-def fwd_bwd_fn(g: Gaussians, cam, backend="cpu"):
+def fwd_bwd_fn(g: Gaussians, cam, backend="cpu", raster=None):
+    """One training-like step: render, loss, backward.  raster(gaussians, camera) -> Render
+    replaces the backend (bench/render_ab.py passes an older revision's cpu backend)."""
     ps = leaf_params(g)
 
     def step():
@@ -219,7 +221,7 @@ def fwd_bwd_fn(g: Gaussians, cam, backend="cpu"):
         if backend == "torch_tiles":
             rgb, depth, alpha = torch_tile_rasterize(gs, cam)
         else:
-            r = rasterize(gs, cam, backend=backend)
+            r = rasterize(gs, cam, backend=backend) if raster is None else raster(gs, cam)
             rgb, depth = r.rgb, r.depth
         loss = (rgb - 0.5).abs().mean() + 0.01 * depth.mean()
         loss.backward()

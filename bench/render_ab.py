@@ -1,10 +1,10 @@
-"""Interleaved A/B of the cpu renderer's kernels at two git revisions, in one process.
+"""Interleaved A/B of the cpu renderer at two git revisions, in one process.
 
 Timings on the shared 2-core machines drift by 20-30 % within minutes, so a change to the
-kernels is judged by running the old and the new ``gsmap/render/_kernels.py`` side by side:
-each revision's file is loaded as its own module (numba cache off), swapped into
-``gsmap.render.cpu`` in turn, and the runs alternate, so a change of the machine's speed hits
-both.  Only the kernel module differs between the two; ``cpu.py`` is the working tree's.
+renderer is judged by running the old and the new ``gsmap/render`` side by side: each
+revision's package (its kernels, ``cpu.py`` and their helpers) is loaded as a package of
+its own (numba cache off), and the runs alternate, so a change of the machine's speed hits
+both.  The scenes, the loss and the timing code are the working tree's.
 
     python bench/render_ab.py --old af29dcb --new HEAD        # prints JSON, saves bench/results/render_ab.json
     python bench/render_ab.py --old HEAD~1 --new WORKTREE --quick
@@ -17,7 +17,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see bench/render.py
 
 import argparse  # noqa: E402
-import importlib.util  # noqa: E402
+import importlib  # noqa: E402
 import json  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -31,66 +31,70 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from gsmap.render import cpu as cpu_backend  # noqa: E402
-from gsmap.render import render_rgbd  # noqa: E402
+import torch  # noqa: E402
+
 from gsmap.render.scenes import driving_scene, kitti_camera  # noqa: E402
+from gsmap.render.types import Gaussians  # noqa: E402
 
 from render import fwd_bwd_fn, machine  # noqa: E402  (bench/render.py)
 
-KERNELS = "gsmap/render/_kernels.py"
+PACKAGE = "gsmap/render"
 
 
-def kernel_source(rev: str) -> str:
-    """The kernel module's source at a git revision, or the working tree's (rev WORKTREE)."""
+def package_sources(rev: str) -> dict:
+    """{file name: source} of the renderer package at a git revision, or the working
+    tree's (rev WORKTREE)."""
     if rev == "WORKTREE":
-        return (ROOT / KERNELS).read_text()
+        return {p.name: p.read_text() for p in (ROOT / PACKAGE).glob("*.py")}
     try:
-        return subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{KERNELS}"], capture_output=True,
-                              text=True, check=True).stdout
+        names = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", f"{rev}:{PACKAGE}"],
+                               capture_output=True, text=True, check=True).stdout.split()
+        return {n: subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{PACKAGE}/{n}"], capture_output=True,
+                                  text=True, check=True).stdout for n in names if n.endswith(".py")}
     except subprocess.CalledProcessError as e:
-        raise SystemExit(f"render_ab: cannot read {KERNELS} at revision {rev!r} ({e.stderr.strip()}); "
+        raise SystemExit(f"render_ab: cannot read {PACKAGE} at revision {rev!r} ({e.stderr.strip()}); "
                          "give a commit of this repository or WORKTREE") from None
 
 
 def commit_of(rev: str) -> str:
-    """The commit a revision names; for WORKTREE, HEAD's plus whether the kernels differ from it."""
+    """The commit a revision names; for WORKTREE, HEAD's plus whether the renderer differs from it."""
     r = "HEAD" if rev == "WORKTREE" else rev
     out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", r], capture_output=True, text=True)
     h = out.stdout.strip() if out.returncode == 0 else "unknown"
     if rev == "WORKTREE":
-        dirty = subprocess.run(["git", "-C", str(ROOT), "diff", "--quiet", "HEAD", "--", KERNELS]).returncode != 0
-        h += " + uncommitted kernel changes" if dirty else ""
+        dirty = subprocess.run(["git", "-C", str(ROOT), "diff", "--quiet", "HEAD", "--", PACKAGE]).returncode != 0
+        h += " + uncommitted renderer changes" if dirty else ""
     return h
 
 
-def load_kernels(rev: str, tmp: Path, tag: str):
-    """Import a revision's kernels as module ``tag`` (compiled afresh: no numba cache)."""
-    path = tmp / f"{tag}.py"
-    path.write_text(kernel_source(rev).replace("cache=True", "cache=False"))
-    spec = importlib.util.spec_from_file_location(tag, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    _add_missing_helpers(mod)
-    return mod
+def load_renderer(rev: str, tmp: Path, tag: str):
+    """Import a revision's renderer package as package ``tag`` (compiled afresh: no numba
+    cache); returns its cpu backend module."""
+    pkg = tmp / tag
+    pkg.mkdir()
+    for name, src in package_sources(rev).items():
+        (pkg / name).write_text(src.replace("cache=True", "cache=False"))
+    if str(tmp) not in sys.path:
+        sys.path.insert(0, str(tmp))
+    return importlib.import_module(f"{tag}.cpu")
 
 
-def _add_missing_helpers(mod) -> None:
-    """Kernel modules older than the working tree's cpu.py lack helpers it calls; give them
-    the numpy code the old cpu.py ran in their place, so the old revision is timed as it was."""
-    if not hasattr(mod, "visible_depth_keys"):  # before session 7
-        def visible_depth_keys(radii, rows):
-            vis = np.flatnonzero(radii[:, 0] > 0)
-            return vis, rows[vis, mod.P_Z].view(np.uint32)
-
-        mod.visible_depth_keys = visible_depth_keys
+def call_fn(backend, g: Gaussians, cam, what: str):
+    """One forward render (no autograd) or bench/render.py's forward+backward step, through
+    a revision's cpu backend."""
+    if what == "forward":
+        def fwd():
+            with torch.no_grad():
+                backend.rasterize_cpu(g, cam)
+        return fwd
+    return fwd_bwd_fn(g, cam, raster=backend.rasterize_cpu)
 
 
 def interleaved(fns: dict, rounds: int) -> dict:
     """Median / p25 / p75 wall ms of each callable, the callables alternating each round."""
     times = {k: [] for k in fns}
     for _ in range(rounds):
-        for k, (mod, fn) in fns.items():
-            cpu_backend.K = mod
+        for k, fn in fns.items():
             t0 = time.perf_counter()
             fn()
             times[k].append(time.perf_counter() - t0)
@@ -111,31 +115,25 @@ def main(argv=None):
     configs = ([("forward", 30_000, (621, 188)), ("fwd+bwd", 20_000, (311, 94))] if args.quick else
                [("forward", 300_000, (1242, 375)), ("forward", 50_000, (621, 188)),
                 ("fwd+bwd", 50_000, (621, 188)), ("fwd+bwd", 300_000, (621, 188))])
-    orig = cpu_backend.K
     res = {"old": args.old, "old_commit": commit_of(args.old), "new": args.new, "new_commit": commit_of(args.new),
            "rounds": rounds, "machine": machine(), "configs": {}}
-    try:
-        with tempfile.TemporaryDirectory() as td:
-            mods = {"old": load_kernels(args.old, Path(td), "kernels_old"),
-                    "new": load_kernels(args.new, Path(td), "kernels_new")}
-            for what, n, (w, h) in configs:
-                g, cam = driving_scene(n, seed=0), kitti_camera(w, h)
-                fns = {}
-                for tag, mod in mods.items():
-                    cpu_backend.K = mod
-                    fn = (lambda g=g, cam=cam: render_rgbd(g, cam, backend="cpu")) if what == "forward" \
-                        else fwd_bwd_fn(g, cam)
-                    fn()  # compile and warm up with this module
-                    fn()
-                    fns[tag] = (mod, fn)
-                r = interleaved(fns, rounds)
-                key = f"{what}_{w}x{h}_{n}"
-                r["speedup"] = round(r["old"]["median_ms"] / r["new"]["median_ms"], 3)
-                res["configs"][key] = r
-                print(f"[render ab] {key}: {r['old']['median_ms']} -> {r['new']['median_ms']} ms "
-                      f"(x{r['speedup']})", file=sys.stderr)
-    finally:
-        cpu_backend.K = orig
+    with tempfile.TemporaryDirectory() as td:
+        backends = {"old": load_renderer(args.old, Path(td), "renderer_old"),
+                    "new": load_renderer(args.new, Path(td), "renderer_new")}
+        for what, n, (w, h) in configs:
+            g, cam = driving_scene(n, seed=0), kitti_camera(w, h)
+            fns = {}
+            for tag, backend in backends.items():
+                fn = call_fn(backend, g, cam, what)
+                fn()  # compile and warm up
+                fn()
+                fns[tag] = fn
+            r = interleaved(fns, rounds)
+            key = f"{what}_{w}x{h}_{n}"
+            r["speedup"] = round(r["old"]["median_ms"] / r["new"]["median_ms"], 3)
+            res["configs"][key] = r
+            print(f"[render ab] {key}: {r['old']['median_ms']} -> {r['new']['median_ms']} ms "
+                  f"(x{r['speedup']})", file=sys.stderr)
     res["machine"]["loadavg_end"] = list(os.getloadavg())
     txt = json.dumps(res, indent=1)
     print(txt)

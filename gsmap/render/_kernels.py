@@ -3,18 +3,22 @@ forward and backward.  float32 throughout the hot loops.
 
 Layout conventions
 ------------------
-* The compositing works on the n visible Gaussians, indexed by depth rank 0..n-1.
-* ``pack`` [n, PK] float32 rows, in depth order, hold everything the compositing reads
-  about one Gaussian (one 64-byte cache line):  mx my A B C o z r g b ex ey a2 b2 c2 lo
+* ``rows`` [N, PK] float32, one 64-byte cache line per Gaussian, written by the
+  projection in the Gaussians' order and read in place by the compositing (the tile lists
+  hold Gaussian indices), hold everything the compositing reads about one Gaussian:
+  mx my A B C o z r g b ex ey a2 b2 c2 lo
   where (A, B, C) is the conic (power = 0.5(A dx^2 + C dy^2) + B dx dy), z the depth
   channel, and ex, ey = sqrt(q cov_xx), sqrt(q cov_yy) the half extents of the ellipse
   where alpha >= 1/255 (q = 2 ln(o / (1/255)) + margin bounds its Mahalanobis^2).
   (a2, b2, c2) = -log2(e) (A/2, B, C/2) and lo = log2(o) put the opacity and the change
   of base into the exponent: alpha = o exp(-power) = 2^(a2 dx^2 + c2 dy^2 + b2 dx dy + lo),
   two multiplies fewer per pixel.
-  ``perm`` [n] maps a depth rank (row of pack) to the Gaussian's index among all N.
+* The n visible Gaussians have depth ranks 0..n-1: ``perm`` [n] maps a rank to the
+  Gaussian's index among all N; the backward accumulates its per-Gaussian sums by rank
+  (n rows, not N).
 * Tiles are 16x16 pixels, id = ty * ntx + tx; ``tile_start`` [ntiles+1] offsets into
-  ``ids`` (depth ranks, ascending inside each tile).
+  ``ids`` (Gaussian indices, in depth order inside each tile) and ``ranks`` (their depth
+  ranks).
 * Pixel centres are at integer coordinates (K convention); gsplat's are at +0.5, so
   the tile-box arithmetic below adds 0.5 to reproduce gsplat's tile sets exactly.
 
@@ -94,12 +98,6 @@ def _prefetch_row(typingctx, arr, i):
     of a tile's Gaussians in a data-dependent order: without it, each row is a cache miss
     that the loop waits for (measured: about a quarter of the forward kernel's time)."""
     return types.void(arr, i), _prefetch_codegen(False)
-
-
-@intrinsic
-def _prefetch_row_w(typingctx, arr, i):
-    """Prefetch row i of a 2D array for writing (the scattered stores of pack_sorted)."""
-    return types.void(arr, i), _prefetch_codegen(True)
 
 
 @intrinsic
@@ -468,19 +466,61 @@ def radix_argsort_u32(keys):
     return idx
 
 
-@njit(parallel=True, **_OPTS)
-def bin_gaussians(rects, ntx, ntiles, nchunks):
-    """Scatter Gaussians into per-tile lists, stable, in parallel.  ``rects`` are the tile
-    boxes in depth order; the ids written are depth ranks.
+@njit(inline="always")
+def _tile_rect(mx, my, rx, ry, ntx, nty):
+    """Tile box (x0, x1, y0, y1), [x0,x1) x [y0,y1), of a Gaussian at (mx, my) (float32, as
+    the compositing reads them) with pixel radii (rx, ry), as gsplat's isect_tiles (its
+    pixel centres are ours + 0.5); empty when culled."""
+    if rx <= 0 or ry <= 0:
+        return 0, 0, 0, 0
+    gx = (mx + HALF) / np.float32(TS)
+    gy = (my + HALF) / np.float32(TS)
+    trx = np.float32(rx) / np.float32(TS)
+    try_ = np.float32(ry) / np.float32(TS)
+    return (min(max(0, math.floor(gx - trx)), ntx), min(max(0, math.ceil(gx + trx)), ntx),
+            min(max(0, math.floor(gy - try_)), nty), min(max(0, math.ceil(gy + try_)), nty))
 
-    Returns tile_start [ntiles+1] (int64) and isect_ids [M] (int32)."""
-    n = rects.shape[0]
+
+@njit(parallel=True, **_OPTS)
+def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty, nchunks):
+    """Scatter the visible Gaussians into per-tile lists, stable in depth order, in parallel.
+
+    vis [n] indices of the visible Gaussians, order [n] their depth argsort (positions in
+    vis), rows [N,PK] and radii [N,2] their projection.  colors [n,3] in vis order when colors_per_visible:
+    written into the colour columns of rows [N,PK] (else the rows hold them already).  The
+    compositing reads the rows where the projection wrote them: no copy into depth order.
+
+    Returns tile_start [ntiles+1] (int64), isect_ids [M] (int32 Gaussian indices, in depth
+    order inside each tile), isect_ranks [M] (int32, their depth ranks: where the backward
+    accumulates), perm [n] (depth rank -> Gaussian index) and rank [n] (position in vis ->
+    depth rank)."""
+    n = order.shape[0]
+    ntiles = ntx * nty
+    perm = np.empty(n, np.int64)
+    rank = np.empty(n, np.int64)
+    if colors_per_visible:
+        for k in prange(n):  # ascending indices: the rows are written in memory order
+            i = vis[k]
+            rows[i, P_R] = colors[k, 0]
+            rows[i, P_G] = colors[k, 1]
+            rows[i, P_BL] = colors[k, 2]
+    rs = np.empty((n, 4), np.int32)  # the boxes in depth order
+    for j in prange(n):  # a branch-free gather first: its cache misses overlap
+        k = order[j]
+        i = vis[k]
+        perm[j] = i
+        rank[k] = j
+        x0, x1, y0, y1 = _tile_rect(rows[i, P_MX], rows[i, P_MY], radii[i, 0], radii[i, 1], ntx, nty)
+        rs[j, 0] = x0
+        rs[j, 1] = x1
+        rs[j, 2] = y0
+        rs[j, 3] = y1
     cnt = np.zeros((nchunks, ntiles), np.int64)
     for c in prange(nchunks):
         lo = c * n // nchunks
         hi = (c + 1) * n // nchunks
         for j in range(lo, hi):
-            x0, x1, y0, y1 = rects[j, 0], rects[j, 1], rects[j, 2], rects[j, 3]
+            x0, x1, y0, y1 = rs[j, 0], rs[j, 1], rs[j, 2], rs[j, 3]
             for ty in range(y0, y1):
                 base = ty * ntx
                 for tx in range(x0, x1):
@@ -495,64 +535,21 @@ def bin_gaussians(rects, ntx, ntiles, nchunks):
             acc += v
     tile_start[ntiles] = acc
     ids = np.empty(acc, np.int32)
+    ranks = np.empty(acc, np.int32)
     for c in prange(nchunks):
         lo = c * n // nchunks
         hi = (c + 1) * n // nchunks
         for j in range(lo, hi):
-            x0, x1, y0, y1 = rects[j, 0], rects[j, 1], rects[j, 2], rects[j, 3]
+            i = perm[j]
+            x0, x1, y0, y1 = rs[j, 0], rs[j, 1], rs[j, 2], rs[j, 3]
             for ty in range(y0, y1):
                 base = ty * ntx
                 for tx in range(x0, x1):
                     p = cnt[c, base + tx]
-                    ids[p] = j  # depth rank: packed data is stored in depth order
+                    ids[p] = i
+                    ranks[p] = j
                     cnt[c, base + tx] = p + 1
-    return tile_start, ids
-
-
-@njit(parallel=True, **_OPTS)
-def pack_sorted(vis, order, rows, radii, colors, colors_per_visible, ntx, nty, pack, rects, perm, rank):
-    """Gather the visible Gaussians into depth order: one 64-byte row each.
-
-    vis [n] indices of the visible Gaussians, order [n] their depth argsort (positions in
-    vis).  colors [n,3] in vis order when colors_per_visible (else the colours are in
-    rows already).  Writes pack [n,PK] (rows[vis[order]]), rects [n,4] gsplat isect_tiles
-    boxes [x0,x1) x [y0,y1), perm [n] (depth rank -> Gaussian index) and rank [n]
-    (position in vis -> depth rank)."""
-    n = order.shape[0]
-    for j in prange(n):
-        k = order[j]
-        perm[j] = vis[k]
-        rank[k] = j
-    # Rows are read in index order and written at their rank: scattered stores overlap,
-    # gathered loads of 64-byte rows would each wait for memory.
-    for k in prange(n):
-        j = rank[k]
-        i = vis[k]
-        if k + PREFETCH < n:
-            _prefetch_row_w(pack, rank[k + PREFETCH])
-        for c in range(PK):
-            pack[j, c] = rows[i, c]
-        if colors_per_visible:
-            pack[j, P_R] = colors[k, 0]
-            pack[j, P_G] = colors[k, 1]
-            pack[j, P_BL] = colors[k, 2]
-        # tile box, as gsplat's isect_tiles (its pixel centres are ours + 0.5)
-        rx = radii[i, 0]
-        ry = radii[i, 1]
-        if rx <= 0 or ry <= 0:
-            rects[j, 0] = 0
-            rects[j, 1] = 0
-            rects[j, 2] = 0
-            rects[j, 3] = 0
-            continue
-        gx = (rows[i, P_MX] + HALF) / np.float32(TS)
-        gy = (rows[i, P_MY] + HALF) / np.float32(TS)
-        trx = np.float32(rx) / np.float32(TS)
-        try_ = np.float32(ry) / np.float32(TS)
-        rects[j, 0] = min(max(0, math.floor(gx - trx)), ntx)
-        rects[j, 1] = min(max(0, math.ceil(gx + trx)), ntx)
-        rects[j, 2] = min(max(0, math.floor(gy - try_)), nty)
-        rects[j, 3] = min(max(0, math.ceil(gy + try_)), nty)
+    return tile_start, ids, ranks, perm, rank
 
 
 # --------------------------------------------------------------------------- compositing
@@ -632,7 +629,7 @@ def visible_depth_keys(radii, rows):
 
 
 @njit(parallel=True, **_OPTS)
-def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz,
+def raster_fwd(tlist, wstart, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz,
                out_last, out_flags, tile_evals):
     """Front-to-back compositing of rgb + z per 16x16 tile, tiles dealt to the workers by
     the schedule (tlist, wstart).
@@ -649,7 +646,7 @@ def raster_fwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out
         alive = np.empty(2 * TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
-            tile_evals[t] = _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T,
+            tile_evals[t] = _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T,
                                       out_accz, out_last, out_flags, st, alive)
 
 
@@ -674,7 +671,7 @@ def _pix(r, l):
 
 
 @njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
-def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last,
+def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last,
               out_flags, st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
@@ -713,20 +710,20 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
             break
         out_flags[k] = 0
         if k + PREFETCH < k1:
-            _prefetch_row(pack, ids[k + PREFETCH])
-        g = ids[k]
-        mx = pack[g, P_MX]
-        my = pack[g, P_MY]
-        A2 = pack[g, P_A2]
-        B2 = pack[g, P_B2]
-        C2 = pack[g, P_C2]
-        lo = pack[g, P_LO]
-        cz = pack[g, P_Z]
-        cr = pack[g, P_R]
-        cg = pack[g, P_G]
-        cb = pack[g, P_BL]
+            _prefetch_row(rows, ids[k + PREFETCH])
+        gi = ids[k]
+        mx = rows[gi, P_MX]
+        my = rows[gi, P_MY]
+        A2 = rows[gi, P_A2]
+        B2 = rows[gi, P_B2]
+        C2 = rows[gi, P_C2]
+        lo = rows[gi, P_LO]
+        cz = rows[gi, P_Z]
+        cr = rows[gi, P_R]
+        cg = rows[gi, P_G]
+        cb = rows[gi, P_BL]
         kf = np.float32(k - k0)
-        r0, r1, h0, h1 = _box(mx, my, pack[g, P_EX], pack[g, P_EY], x0, x1, y0, y1)
+        r0, r1, h0, h1 = _box(mx, my, rows[gi, P_EX], rows[gi, P_EY], x0, x1, y0, y1)
         if r1 < r0:
             continue
         flags = 0
@@ -793,7 +790,7 @@ def _tile_fwd(t, tile_start, ids, pack, W, H, ntx, bg, out_rgb, out_depth, out_a
 
 
 @njit(parallel=True, **_OPTS)
-def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
+def raster_bwd(tlist, wstart, tile_start, ids, ranks, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
                v_depth, v_alpha, vis, rank, colors_per_visible, g_xy, g_abs, g_geom, g_col):
     """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]).
 
@@ -803,14 +800,14 @@ def raster_bwd(tlist, wstart, tile_start, ids, pack, W, H, ntx, bg, out_T, out_a
     of [N,3] (row k of [n,3] when colors_per_visible).  Rows of culled Gaussians are left
     alone."""
     nw = wstart.shape[0] - 1
-    n = pack.shape[0]
-    buf = np.empty((nw, n, NG), np.float32)
+    n = vis.shape[0]
+    buf = np.empty((nw, n, NG), np.float32)  # per-worker sums by depth rank
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
         st = np.empty(NPB * TS * TS, np.float32)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
+            _tile_bwd(tlist[j], tile_start, ids, ranks, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
                       v_depth, v_alpha, st, buf, w, rowlast)
     for k in prange(n):
         j = rank[k]
@@ -842,7 +839,7 @@ NPB = 11  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
-def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth, v_alpha,
+def _tile_bwd(t, tile_start, ids, ranks, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth, v_alpha,
               st, buf, w, rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
     in front of each Gaussian is recovered by division, S accumulates the colour behind
@@ -906,27 +903,27 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
     for k in range(kmax, k0 - 1, -1):
         flags = out_flags[k]
         if k - PREFETCH >= k0:
-            gp = ids[k - PREFETCH]
-            _prefetch_row(pack, gp)
-            _prefetch_row3_w(buf, w, gp)
+            _prefetch_row(rows, ids[k - PREFETCH])
+            _prefetch_row3_w(buf, w, ranks[k - PREFETCH])
         if flags == 0:  # composited nothing in this tile: zero gradient, no state change
             continue
-        g = ids[k]
-        mx = pack[g, P_MX]
-        my = pack[g, P_MY]
-        A = pack[g, P_A]
-        B = pack[g, P_B]
-        C = pack[g, P_C]
-        o = pack[g, P_O]
-        cz = pack[g, P_Z]
-        cr = pack[g, P_R]
-        cg = pack[g, P_G]
-        cb = pack[g, P_BL]
+        gi = ids[k]
+        g = ranks[k]
+        mx = rows[gi, P_MX]
+        my = rows[gi, P_MY]
+        A = rows[gi, P_A]
+        B = rows[gi, P_B]
+        C = rows[gi, P_C]
+        o = rows[gi, P_O]
+        cz = rows[gi, P_Z]
+        cr = rows[gi, P_R]
+        cg = rows[gi, P_G]
+        cb = rows[gi, P_BL]
         kf = np.float32(k - k0)
-        A2 = pack[g, P_A2]
-        B2 = pack[g, P_B2]
-        C2 = pack[g, P_C2]
-        lo = pack[g, P_LO]
+        A2 = rows[gi, P_A2]
+        B2 = rows[gi, P_B2]
+        C2 = rows[gi, P_C2]
+        lo = rows[gi, P_LO]
         gmx = ZERO
         gmy = ZERO
         gA = ZERO
@@ -939,7 +936,7 @@ def _tile_bwd(t, tile_start, ids, pack, W, H, ntx, bg, out_T, out_accz, out_last
         gz = ZERO
         amx = ZERO
         amy = ZERO
-        r0, r1, h0, h1 = _box(mx, my, pack[g, P_EX], pack[g, P_EY], x0, x1, y0, y1)
+        r0, r1, h0, h1 = _box(mx, my, rows[gi, P_EX], rows[gi, P_EY], x0, x1, y0, y1)
         hit = False
         for hh in range(h0 >> 3, h1 >> 3):
             if (flags >> hh) & 1 == 0:

@@ -3,9 +3,10 @@
 Pipeline of one call (numba kernels, no torch math on the hot path):
   1. project_nograd: EWA projection of all N Gaussians (float64 inside): means2d, conics,
      effective opacities, depths, radii (0 = culled);
-  2. binning: one radix argsort of the visible depths, one gather of the visible
-     Gaussians into depth-ordered 64-byte rows with their tile boxes (pack_sorted), one
-     parallel stable scatter into per-tile lists, a balanced static tile schedule;
+  2. binning: one radix argsort of the visible depths, a gather of their tile boxes in
+     depth order, one parallel stable scatter of Gaussian indices into per-tile lists (the
+     compositing reads the projection's 64-byte rows in place), a balanced static tile
+     schedule;
   3. raster_fwd: rgb + z compositing per tile, writing rgb, expected depth and alpha, and
      for the backward the final transmittance, the last composited Gaussian per pixel
      and which tile halves each intersection composited in;
@@ -42,8 +43,8 @@ class _Frame:
     """What one call computed (numpy) and its backward reads; holds no tensors, so the
     autograd nodes that keep it form no reference cycle."""
 
-    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm", "rank", "pack",
-                 "tile_start", "ids", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha",
+    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm", "rank",
+                 "tile_start", "ids", "ranks", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha",
                  "T", "accz", "last", "flags", "n_evals", "sched_bwd", "wstart_bwd")
 
     @property
@@ -85,19 +86,13 @@ def _frame(rows, radii, W, H, cam_args) -> _Frame:
 
 
 def _bin(fr: _Frame, colors: np.ndarray, colors_per_visible: bool) -> None:
-    """Step 2: depth-ordered packed rows and per-tile lists.  colors [n,3] in the order of
-    fr.vis when colors_per_visible (otherwise the rows hold the colours already)."""
-    n = fr.vis.shape[0]
-    ntiles = fr.ntx * fr.nty
+    """Step 2: per-tile lists of the visible Gaussians in depth order (the compositing reads
+    fr.rows in place).  colors [n,3] in the order of fr.vis when colors_per_visible (written
+    into the rows' colour columns; otherwise the rows hold the colours already)."""
     nw = max(1, numba.get_num_threads())
     fr.colors_per_visible = colors_per_visible
-    fr.pack = np.empty((n, K.PK), np.float32)
-    fr.perm = np.empty(n, np.int64)
-    fr.rank = np.empty(n, np.int64)
-    rects = np.empty((n, 4), np.int32)
-    K.pack_sorted(fr.vis, fr.order, fr.rows, fr.radii, colors, colors_per_visible, fr.ntx, fr.nty, fr.pack, rects,
-                  fr.perm, fr.rank)
-    fr.tile_start, fr.ids = K.bin_gaussians(rects, fr.ntx, ntiles, nw * 4)
+    fr.tile_start, fr.ids, fr.ranks, fr.perm, fr.rank = K.bin_gaussians(
+        fr.vis, fr.order, fr.rows, fr.radii, colors, colors_per_visible, fr.ntx, fr.nty, nw * 4)
     fr.sched, fr.wstart = K.make_schedule(np.diff(fr.tile_start), nw)
 
 
@@ -113,7 +108,7 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
     fr.last = np.empty((H, W), np.int32)
     fr.flags = np.zeros(fr.ids.shape[0], np.uint8)
     evals = np.zeros(fr.ntx * fr.nty, np.int64)
-    K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
+    K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.rows, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
                  fr.alpha, fr.T, fr.accz, fr.last, fr.flags, evals)
     fr.n_evals = int(evals.sum())
     # the backward's cost per tile follows the pairs the forward visited, not the list lengths
@@ -182,9 +177,9 @@ class _Composite(torch.autograd.Function):
         g_geom = np.zeros((N, 5), np.float32)
         g_col = np.zeros((ctx.ncol, 3), np.float32)
         if n:
-            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.pack, W, H, fr.ntx, fr.bg, fr.T,
-                         fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis, fr.rank, fr.colors_per_visible,
-                         g_xy, g_abs, g_geom, g_col)
+            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.ranks, fr.rows, W, H, fr.ntx,
+                         fr.bg, fr.T, fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis, fr.rank,
+                         fr.colors_per_visible, g_xy, g_abs, g_geom, g_col)
         target = ctx.target()
         if target is not None:
             target.absgrad = torch.from_numpy(g_abs).unsqueeze(0)  # gsplat's absgrad, [1,N,2]
