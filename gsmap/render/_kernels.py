@@ -294,145 +294,201 @@ def rows_from_projection(xy, conic, opac, depth, rows):
         rows[i, P_Z] = depth[i]
 
 
-@njit(parallel=True, **_OPTS)
+BV = 64  # Gaussians per block of the projection VJP
+# planes of the VJP's per-block scratch (float64, BV lanes each): inputs, then outputs
+(V_M0, V_M1, V_M2, V_QW, V_QX, V_QY, V_QZ, V_S0, V_S1, V_S2, V_O, V_VU, V_VV, V_GA, V_GB, V_GC, V_VO, V_VZ,
+ V_LIVE, V_GM0, V_GM1, V_GM2, V_GQ0, V_GQ1, V_GQ2, V_GQ3, V_GS0, V_GS1, V_GS2, V_GO) = range(30)
+NVP = 30
+
+
+@njit(inline="always")
+def _sel(c, a):
+    """a where c else 0.0, as a select (no branch): the lanes of a culled or occluded
+    Gaussian may hold inf or nan."""
+    return a if c else 0.0
+
+
+@njit(parallel=True, fastmath={"reassoc", "contract", "nsz"}, **_OPTS)
 def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, antialiased, vis,
                 v_xy, v_geom, g_means, g_quats, g_scales, g_opac, g_pose):
     """VJP of the projection of the visible Gaussians vis [n] (ascending indices into the
     N inputs), float64 inside.  v_xy [N,2] is dL/dmeans2d, v_geom [N,5] dL/d(A, B, C,
     opacity, z).  Writes rows vis of g_means [N,3], g_quats [N,4], g_scales [N,3], g_opac
-    [N] (float32; the other rows, and those with a zero v, are left alone) and per-chunk pose
-    sums g_pose [NCH_POSE,12] (dL/dR row-major, then dL/dt; sum them).  The 3x3 products are
-    9-tuples, so the whole chain stays in registers."""
+    [N] (float32; the other rows are left alone, those with a zero v get zeros) and
+    per-chunk pose sums g_pose [NCH_POSE,12] (dL/dR row-major, then dL/dt; sum them).
+
+    Blocks of BV Gaussians: their inputs are gathered into one flat scratch array, the
+    VJP runs branch-free over the block's lanes (so LLVM vectorises it: 4 float64 lanes,
+    about a quarter of the scalar instructions), and the results are scattered back."""
     n = vis.shape[0]
     nch = NCH_POSE
     R = (Rcw[0, 0], Rcw[0, 1], Rcw[0, 2], Rcw[1, 0], Rcw[1, 1], Rcw[1, 2], Rcw[2, 0], Rcw[2, 1], Rcw[2, 2])
     lxp, lxn, lyp, lyn = _ray_limits(W, H, fx, fy, cx, cy)
     Rt = _t3(R)
+    t0c, t1c, t2c = tcw[0], tcw[1], tcw[2]
     for ch in prange(nch):
-        dR = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        dt0 = 0.0
-        dt1 = 0.0
-        dt2 = 0.0
-        for k in range(ch * n // nch, (ch + 1) * n // nch):
-            i = vis[k]
-            if (v_xy[i, 0] == 0 and v_xy[i, 1] == 0 and v_geom[i, 0] == 0 and v_geom[i, 1] == 0
-                    and v_geom[i, 2] == 0 and v_geom[i, 3] == 0 and v_geom[i, 4] == 0):
-                continue  # occluded or composited nowhere: the VJP of a zero is zero
-            mu0, mu1, mu2 = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
-            x = R[0] * mu0 + R[1] * mu1 + R[2] * mu2 + tcw[0]
-            y = R[3] * mu0 + R[4] * mu1 + R[5] * mu2 + tcw[1]
-            z = R[6] * mu0 + R[7] * mu1 + R[8] * mu2 + tcw[2]
-            qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
-                np.float64(quats[i, 0]), np.float64(quats[i, 1]), np.float64(quats[i, 2]), np.float64(quats[i, 3]))
-            s0, s1, s2 = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
-            M = (q00 * s0, q01 * s1, q02 * s2, q10 * s0, q11 * s1, q12 * s2, q20 * s0, q21 * s1, q22 * s2)
-            Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
-            rz, tx, ty, j00, j02, j11, j12, a0, a1, a2, b0, b1, b2, c00, c01, c11 = _ewa_cov2d(
-                x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn)
-            ux = x * rz
-            uy = y * rz
-            clx = ux < -lxn or ux > lxp  # clamped: tx, ty do not depend on x, y
-            cly = uy < -lyn or uy > lyp
-            c00b = c00 + 0.3
-            c11b = c11 + 0.3
-            det = c00b * c11b - c01 * c01
-            X00, X01, X11 = c11b / det, -c01 / det, c00b / det
-            o = np.float64(opac_in[i])
-            vo = np.float64(v_geom[i, 3])
-            # conic = inv(cov2d_blur): dL/dCov = -X G X, G symmetric with G01 = vB / 2
-            G00 = np.float64(v_geom[i, 0])
-            G01 = 0.5 * np.float64(v_geom[i, 1])
-            G11 = np.float64(v_geom[i, 2])
-            P00 = G00 * X00 + G01 * X01
-            P01 = G00 * X01 + G01 * X11
-            P10 = G01 * X00 + G11 * X01
-            P11 = G01 * X01 + G11 * X11
-            vc00 = -(X00 * P00 + X01 * P10)
-            vc01 = -(X00 * P01 + X01 * P11) * 2.0  # c01 fills both off-diagonals
-            vc11 = -(X01 * P01 + X11 * P11)
-            if antialiased:
+        sc = np.empty(NVP * BV, np.float64)
+        dR0 = dR1 = dR2 = dR3 = dR4 = dR5 = dR6 = dR7 = dR8 = 0.0
+        dt0 = dt1 = dt2 = 0.0
+        lo = ch * n // nch
+        hi = (ch + 1) * n // nch
+        for b0 in range(lo, hi, BV):
+            nb = min(BV, hi - b0)
+            for j in range(nb):
+                i = vis[b0 + j]
+                sc[V_M0 * BV + j] = means[i, 0]
+                sc[V_M1 * BV + j] = means[i, 1]
+                sc[V_M2 * BV + j] = means[i, 2]
+                sc[V_QW * BV + j] = quats[i, 0]
+                sc[V_QX * BV + j] = quats[i, 1]
+                sc[V_QY * BV + j] = quats[i, 2]
+                sc[V_QZ * BV + j] = quats[i, 3]
+                sc[V_S0 * BV + j] = scales[i, 0]
+                sc[V_S1 * BV + j] = scales[i, 1]
+                sc[V_S2 * BV + j] = scales[i, 2]
+                sc[V_O * BV + j] = opac_in[i]
+                sc[V_VU * BV + j] = v_xy[i, 0]
+                sc[V_VV * BV + j] = v_xy[i, 1]
+                sc[V_GA * BV + j] = v_geom[i, 0]
+                sc[V_GB * BV + j] = v_geom[i, 1]
+                sc[V_GC * BV + j] = v_geom[i, 2]
+                sc[V_VO * BV + j] = v_geom[i, 3]
+                sc[V_VZ * BV + j] = v_geom[i, 4]
+                live = (v_xy[i, 0] != 0) | (v_xy[i, 1] != 0) | (v_geom[i, 0] != 0) | (v_geom[i, 1] != 0) \
+                    | (v_geom[i, 2] != 0) | (v_geom[i, 3] != 0) | (v_geom[i, 4] != 0)
+                sc[V_LIVE * BV + j] = 1.0 if live else 0.0
+            for j in range(nb):  # branch-free: vectorised
+                live = sc[V_LIVE * BV + j] != 0.0
+                mu0, mu1, mu2 = sc[V_M0 * BV + j], sc[V_M1 * BV + j], sc[V_M2 * BV + j]
+                x = R[0] * mu0 + R[1] * mu1 + R[2] * mu2 + t0c
+                y = R[3] * mu0 + R[4] * mu1 + R[5] * mu2 + t1c
+                z = R[6] * mu0 + R[7] * mu1 + R[8] * mu2 + t2c
+                qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
+                    sc[V_QW * BV + j], sc[V_QX * BV + j], sc[V_QY * BV + j], sc[V_QZ * BV + j])
+                s0, s1, s2 = sc[V_S0 * BV + j], sc[V_S1 * BV + j], sc[V_S2 * BV + j]
+                M = (q00 * s0, q01 * s1, q02 * s2, q10 * s0, q11 * s1, q12 * s2, q20 * s0, q21 * s1, q22 * s2)
+                Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
+                rz, tx, ty, j00, j02, j11, j12, a0, a1, a2, b0_, b1, b2, c00, c01, c11 = _ewa_cov2d(
+                    x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn)
+                ux = x * rz
+                uy = y * rz
+                clx = (ux < -lxn) | (ux > lxp)  # clamped: tx, ty do not depend on x, y
+                cly = (uy < -lyn) | (uy > lyp)
+                c00b = c00 + 0.3
+                c11b = c11 + 0.3
+                det = c00b * c11b - c01 * c01
+                X00, X01, X11 = c11b / det, -c01 / det, c00b / det
+                o = sc[V_O * BV + j]
+                vo = sc[V_VO * BV + j]
+                # conic = inv(cov2d_blur): dL/dCov = -X G X, G symmetric with G01 = vB / 2
+                G00 = sc[V_GA * BV + j]
+                G01 = 0.5 * sc[V_GB * BV + j]
+                G11 = sc[V_GC * BV + j]
+                P00 = G00 * X00 + G01 * X01
+                P01 = G00 * X01 + G01 * X11
+                P10 = G01 * X00 + G11 * X01
+                P11 = G01 * X01 + G11 * X11
+                vc00 = -(X00 * P00 + X01 * P10)
+                vc01 = -(X00 * P01 + X01 * P11) * 2.0  # c01 fills both off-diagonals
+                vc11 = -(X01 * P01 + X11 * P11)
+                # antialiased: o_eff = o sqrt(det_orig / det), computed either way and selected
                 det_orig = c00 * c11 - c01 * c01
                 ratio = det_orig / det
-                if ratio > 0:
-                    comp = math.sqrt(ratio)
-                    g_opac[i] = vo * comp
-                    vcomp = vo * o
-                    vr = vcomp * 0.5 / comp
-                    inv_det2 = 1.0 / (det * det)
-                    vc00 += vr * (c11 * det - det_orig * c11b) * inv_det2
-                    vc11 += vr * (c00 * det - det_orig * c00b) * inv_det2
-                    vc01 += vr * (-2.0 * c01 * (det - det_orig)) * inv_det2
-                else:
-                    g_opac[i] = 0.0
-            else:
-                g_opac[i] = vo
-            va0 = 2.0 * vc00 * a0 + vc01 * b0
-            va1 = 2.0 * vc00 * a1 + vc01 * b1
-            va2 = 2.0 * vc00 * a2 + vc01 * b2
-            vb0 = 2.0 * vc11 * b0 + vc01 * a0
-            vb1 = 2.0 * vc11 * b1 + vc01 * a1
-            vb2 = 2.0 * vc11 * b2 + vc01 * a2
-            vj00 = va0 * Wm[0] + va1 * Wm[1] + va2 * Wm[2]
-            vj02 = va0 * Wm[6] + va1 * Wm[7] + va2 * Wm[8]
-            vj11 = vb0 * Wm[3] + vb1 * Wm[4] + vb2 * Wm[5]
-            vj12 = vb0 * Wm[6] + vb1 * Wm[7] + vb2 * Wm[8]
-            vW = (j00 * va0, j00 * va1, j00 * va2, j11 * vb0, j11 * vb1, j11 * vb2,
-                  j02 * va0 + j12 * vb0, j02 * va1 + j12 * vb1, j02 * va2 + j12 * vb2)
-            # J -> (x, y, z)
-            vx = 0.0
-            vy = 0.0
-            vz = -fx * rz * rz * vj00 - fy * rz * rz * vj11
-            if clx:
-                vz += fx * (tx * rz) * rz * rz * vj02  # tx = z L: J02 = -fx L / z
-            else:
-                vx += -fx * rz * rz * vj02
-                vz += 2.0 * fx * x * rz * rz * rz * vj02
-            if cly:
-                vz += fy * (ty * rz) * rz * rz * vj12
-            else:
-                vy += -fy * rz * rz * vj12
-                vz += 2.0 * fy * y * rz * rz * rz * vj12
-            # means2d and the depth channel
-            vu = np.float64(v_xy[i, 0])
-            vv = np.float64(v_xy[i, 1])
-            vx += fx * rz * vu
-            vy += fy * rz * vv
-            vz += -fx * x * rz * rz * vu - fy * y * rz * rz * vv + np.float64(v_geom[i, 4])
-            # p = R mu + t
-            g_means[i, 0] = R[0] * vx + R[3] * vy + R[6] * vz
-            g_means[i, 1] = R[1] * vx + R[4] * vy + R[7] * vz
-            g_means[i, 2] = R[2] * vx + R[5] * vy + R[8] * vz
-            # W = R M: dR += vp mu^T + vW M^T, dM = R^T vW
-            vWM = _mm3(vW, _t3(M))
-            dR = (dR[0] + vx * mu0 + vWM[0], dR[1] + vx * mu1 + vWM[1], dR[2] + vx * mu2 + vWM[2],
-                  dR[3] + vy * mu0 + vWM[3], dR[4] + vy * mu1 + vWM[4], dR[5] + vy * mu2 + vWM[5],
-                  dR[6] + vz * mu0 + vWM[6], dR[7] + vz * mu1 + vWM[7], dR[8] + vz * mu2 + vWM[8])
-            dt0 += vx
-            dt1 += vy
-            dt2 += vz
-            vM = _mm3(Rt, vW)
-            # M = Rq diag(s)
-            g_scales[i, 0] = vM[0] * q00 + vM[3] * q10 + vM[6] * q20
-            g_scales[i, 1] = vM[1] * q01 + vM[4] * q11 + vM[7] * q21
-            g_scales[i, 2] = vM[2] * q02 + vM[5] * q12 + vM[8] * q22
-            G_00, G_01, G_02 = vM[0] * s0, vM[1] * s1, vM[2] * s2
-            G_10, G_11, G_12 = vM[3] * s0, vM[4] * s1, vM[5] * s2
-            G_20, G_21, G_22 = vM[6] * s0, vM[7] * s1, vM[8] * s2
-            w, xq, yq, zq = qw, qx, qy, qz
-            vqw = 2.0 * (-zq * G_01 + yq * G_02 + zq * G_10 - xq * G_12 - yq * G_20 + xq * G_21)
-            vqx = 2.0 * (yq * G_01 + zq * G_02 + yq * G_10 - 2.0 * xq * G_11 - w * G_12 + zq * G_20 + w * G_21
-                         - 2.0 * xq * G_22)
-            vqy = 2.0 * (-2.0 * yq * G_00 + xq * G_01 + w * G_02 + xq * G_10 + zq * G_12 - w * G_20 + zq * G_21
-                         - 2.0 * yq * G_22)
-            vqz = 2.0 * (-2.0 * zq * G_00 - w * G_01 + xq * G_02 + w * G_10 - 2.0 * zq * G_11 + yq * G_12
-                         + xq * G_20 + yq * G_21)
-            dot = w * vqw + xq * vqx + yq * vqy + zq * vqz
-            g_quats[i, 0] = (vqw - w * dot) / qn
-            g_quats[i, 1] = (vqx - xq * dot) / qn
-            g_quats[i, 2] = (vqy - yq * dot) / qn
-            g_quats[i, 3] = (vqz - zq * dot) / qn
-        for m in range(9):
-            g_pose[ch, m] = dR[m]
+                pos = antialiased & (ratio > 0)
+                comp = math.sqrt(ratio if pos else 1.0)
+                vr = vo * o * 0.5 / comp
+                inv_det2 = 1.0 / (det * det)
+                vc00 += _sel(pos, vr * (c11 * det - det_orig * c11b) * inv_det2)
+                vc11 += _sel(pos, vr * (c00 * det - det_orig * c00b) * inv_det2)
+                vc01 += _sel(pos, vr * (-2.0 * c01 * (det - det_orig)) * inv_det2)
+                g_o = (vo * comp if pos else 0.0) if antialiased else vo
+                va0 = 2.0 * vc00 * a0 + vc01 * b0_
+                va1 = 2.0 * vc00 * a1 + vc01 * b1
+                va2 = 2.0 * vc00 * a2 + vc01 * b2
+                vb0 = 2.0 * vc11 * b0_ + vc01 * a0
+                vb1 = 2.0 * vc11 * b1 + vc01 * a1
+                vb2 = 2.0 * vc11 * b2 + vc01 * a2
+                vj00 = va0 * Wm[0] + va1 * Wm[1] + va2 * Wm[2]
+                vj02 = va0 * Wm[6] + va1 * Wm[7] + va2 * Wm[8]
+                vj11 = vb0 * Wm[3] + vb1 * Wm[4] + vb2 * Wm[5]
+                vj12 = vb0 * Wm[6] + vb1 * Wm[7] + vb2 * Wm[8]
+                vW = (j00 * va0, j00 * va1, j00 * va2, j11 * vb0, j11 * vb1, j11 * vb2,
+                      j02 * va0 + j12 * vb0, j02 * va1 + j12 * vb1, j02 * va2 + j12 * vb2)
+                # J -> (x, y, z); a clamped ray (tx = z L) makes J02 = -fx L / z
+                rz2 = rz * rz
+                vz = -fx * rz2 * vj00 - fy * rz2 * vj11
+                vz += (fx * (tx * rz) * rz2 * vj02) if clx else (2.0 * fx * x * rz2 * rz * vj02)
+                vz += (fy * (ty * rz) * rz2 * vj12) if cly else (2.0 * fy * y * rz2 * rz * vj12)
+                vx = 0.0 if clx else -fx * rz2 * vj02
+                vy = 0.0 if cly else -fy * rz2 * vj12
+                # means2d and the depth channel
+                vu = sc[V_VU * BV + j]
+                vv = sc[V_VV * BV + j]
+                vx += fx * rz * vu
+                vy += fy * rz * vv
+                vz += -fx * x * rz2 * vu - fy * y * rz2 * vv + sc[V_VZ * BV + j]
+                # p = R mu + t
+                sc[V_GM0 * BV + j] = _sel(live, R[0] * vx + R[3] * vy + R[6] * vz)
+                sc[V_GM1 * BV + j] = _sel(live, R[1] * vx + R[4] * vy + R[7] * vz)
+                sc[V_GM2 * BV + j] = _sel(live, R[2] * vx + R[5] * vy + R[8] * vz)
+                sc[V_GO * BV + j] = _sel(live, g_o)
+                # W = R M: dR += vp mu^T + vW M^T, dM = R^T vW
+                vWM = _mm3(vW, _t3(M))
+                dR0 += _sel(live, vx * mu0 + vWM[0])
+                dR1 += _sel(live, vx * mu1 + vWM[1])
+                dR2 += _sel(live, vx * mu2 + vWM[2])
+                dR3 += _sel(live, vy * mu0 + vWM[3])
+                dR4 += _sel(live, vy * mu1 + vWM[4])
+                dR5 += _sel(live, vy * mu2 + vWM[5])
+                dR6 += _sel(live, vz * mu0 + vWM[6])
+                dR7 += _sel(live, vz * mu1 + vWM[7])
+                dR8 += _sel(live, vz * mu2 + vWM[8])
+                dt0 += _sel(live, vx)
+                dt1 += _sel(live, vy)
+                dt2 += _sel(live, vz)
+                vM = _mm3(Rt, vW)
+                # M = Rq diag(s)
+                sc[V_GS0 * BV + j] = _sel(live, vM[0] * q00 + vM[3] * q10 + vM[6] * q20)
+                sc[V_GS1 * BV + j] = _sel(live, vM[1] * q01 + vM[4] * q11 + vM[7] * q21)
+                sc[V_GS2 * BV + j] = _sel(live, vM[2] * q02 + vM[5] * q12 + vM[8] * q22)
+                G_00, G_01, G_02 = vM[0] * s0, vM[1] * s1, vM[2] * s2
+                G_10, G_11, G_12 = vM[3] * s0, vM[4] * s1, vM[5] * s2
+                G_20, G_21, G_22 = vM[6] * s0, vM[7] * s1, vM[8] * s2
+                w, xq, yq, zq = qw, qx, qy, qz
+                vqw = 2.0 * (-zq * G_01 + yq * G_02 + zq * G_10 - xq * G_12 - yq * G_20 + xq * G_21)
+                vqx = 2.0 * (yq * G_01 + zq * G_02 + yq * G_10 - 2.0 * xq * G_11 - w * G_12 + zq * G_20 + w * G_21
+                             - 2.0 * xq * G_22)
+                vqy = 2.0 * (-2.0 * yq * G_00 + xq * G_01 + w * G_02 + xq * G_10 + zq * G_12 - w * G_20 + zq * G_21
+                             - 2.0 * yq * G_22)
+                vqz = 2.0 * (-2.0 * zq * G_00 - w * G_01 + xq * G_02 + w * G_10 - 2.0 * zq * G_11 + yq * G_12
+                             + xq * G_20 + yq * G_21)
+                dot = w * vqw + xq * vqx + yq * vqy + zq * vqz
+                sc[V_GQ0 * BV + j] = _sel(live, (vqw - w * dot) / qn)
+                sc[V_GQ1 * BV + j] = _sel(live, (vqx - xq * dot) / qn)
+                sc[V_GQ2 * BV + j] = _sel(live, (vqy - yq * dot) / qn)
+                sc[V_GQ3 * BV + j] = _sel(live, (vqz - zq * dot) / qn)
+            for j in range(nb):
+                i = vis[b0 + j]
+                g_means[i, 0] = sc[V_GM0 * BV + j]
+                g_means[i, 1] = sc[V_GM1 * BV + j]
+                g_means[i, 2] = sc[V_GM2 * BV + j]
+                g_quats[i, 0] = sc[V_GQ0 * BV + j]
+                g_quats[i, 1] = sc[V_GQ1 * BV + j]
+                g_quats[i, 2] = sc[V_GQ2 * BV + j]
+                g_quats[i, 3] = sc[V_GQ3 * BV + j]
+                g_scales[i, 0] = sc[V_GS0 * BV + j]
+                g_scales[i, 1] = sc[V_GS1 * BV + j]
+                g_scales[i, 2] = sc[V_GS2 * BV + j]
+                g_opac[i] = sc[V_GO * BV + j]
+        g_pose[ch, 0] = dR0
+        g_pose[ch, 1] = dR1
+        g_pose[ch, 2] = dR2
+        g_pose[ch, 3] = dR3
+        g_pose[ch, 4] = dR4
+        g_pose[ch, 5] = dR5
+        g_pose[ch, 6] = dR6
+        g_pose[ch, 7] = dR7
+        g_pose[ch, 8] = dR8
         g_pose[ch, 9] = dt0
         g_pose[ch, 10] = dt1
         g_pose[ch, 11] = dt2
