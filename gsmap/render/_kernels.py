@@ -53,6 +53,7 @@ PK = 16  # floats per packed Gaussian
 P_MX, P_MY, P_A, P_B, P_C, P_O, P_Z, P_R, P_G, P_BL, P_EX, P_EY, P_A2, P_B2, P_C2, P_LO = range(16)
 NG = 12  # per-Gaussian gradient slots: mx my A B C o z r g b |mx| |my|
 NCH_POSE = 64  # chunks of the projection VJP, each with its own pose-gradient sum
+BV = 64  # Gaussians per block of the projection and its VJP (vectorised over a block)
 PREFETCH = 8  # intersections ahead whose packed row the compositing loops prefetch
 
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
@@ -191,62 +192,103 @@ def _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn):
     return rz, tx, ty, j00, j02, j11, j12, a0, a1, a2, b0, b1, b2, c00, c01, c11
 
 
+# planes of the projection's per-block scratch (float64, BV lanes each)
+(P_IM0, P_IM1, P_IM2, P_IQW, P_IQX, P_IQY, P_IQZ, P_IS0, P_IS1, P_IS2, P_IO,
+ P_OX, P_OY, P_ORZ, P_OC00, P_OC01, P_OC11, P_ODET, P_OOP, P_OOK) = range(20)
+NPP = 20
+
+
 @njit(parallel=True, **_OPTS)
 def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, near, far, antialiased,
                    colors, rows, radii):
     """EWA projection of all N Gaussians (float64 inside, float32 out) into rows [N,PK]
     (layout of the module doc; colour columns copied from colors [N,3] unless it has no
     rows, zero for culled Gaussians except the depth) and radii [N,2] int32 (0 = culled).
-    Rcw [3,3], tcw [3] float64."""
+    Rcw [3,3], tcw [3] float64.
+
+    Blocks of BV Gaussians: the 3D -> 2D covariance runs branch-free over a block (LLVM
+    vectorises it, as in project_bwd); the culling tests, the extents and the row writes
+    follow per Gaussian."""
     n = means.shape[0]
     lxp, lxn, lyp, lyn = _ray_limits(W, H, fx, fy, cx, cy)
     R = (Rcw[0, 0], Rcw[0, 1], Rcw[0, 2], Rcw[1, 0], Rcw[1, 1], Rcw[1, 2], Rcw[2, 0], Rcw[2, 1], Rcw[2, 2])
-    for i in prange(n):
-        mx, my, mz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
-        x = R[0] * mx + R[1] * my + R[2] * mz + tcw[0]
-        y = R[3] * mx + R[4] * my + R[5] * mz + tcw[1]
-        z = R[6] * mx + R[7] * my + R[8] * mz + tcw[2]
-        for c in range(PK):
-            rows[i, c] = ZERO
-        rows[i, P_Z] = z
-        radii[i, 0] = 0
-        radii[i, 1] = 0
-        if not (z >= near and z <= far):
-            continue
-        _, _, _, _, _, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
-            np.float64(quats[i, 0]), np.float64(quats[i, 1]), np.float64(quats[i, 2]), np.float64(quats[i, 3]))
-        sx, sy, sz = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
-        M = (q00 * sx, q01 * sy, q02 * sz, q10 * sx, q11 * sy, q12 * sz, q20 * sx, q21 * sy, q22 * sz)
-        Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
-        rz, _, _, _, _, _, _, _, _, _, _, _, _, c00, c01, c11 = _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn)
-        det_orig = c00 * c11 - c01 * c01
-        c00 += 0.3
-        c11 += 0.3
-        det = c00 * c11 - c01 * c01
-        if not det > 0:
-            continue
-        o = np.float64(opac_in[i])
-        if antialiased:
-            o = o * math.sqrt(max(0.0, det_orig / det))
-        if o < 1.0 / 255.0:
-            continue
-        ln255o = math.log(o * 255.0)
-        ext = min(3.33, math.sqrt(2.0 * ln255o))
-        rx = math.ceil(ext * math.sqrt(c00))
-        ry = math.ceil(ext * math.sqrt(c11))
-        if rx <= 0 and ry <= 0:
-            continue
-        u = fx * x * rz + cx
-        v = fy * y * rz + cy
-        if u + 0.5 + rx <= 0 or u + 0.5 - rx >= W or v + 0.5 + ry <= 0 or v + 0.5 - ry >= H:
-            continue
-        _write_row(rows, i, u, v, c11 / det, -c01 / det, c00 / det, o, ln255o)
-        if colors.shape[0]:
-            rows[i, P_R] = colors[i, 0]
-            rows[i, P_G] = colors[i, 1]
-            rows[i, P_BL] = colors[i, 2]
-        radii[i, 0] = np.int32(rx)
-        radii[i, 1] = np.int32(ry)
+    t0c, t1c, t2c = tcw[0], tcw[1], tcw[2]
+    nblk = (n + BV - 1) // BV
+    for blk in prange(nblk):
+        sc = np.empty(NPP * BV, np.float64)
+        b0 = blk * BV
+        nb = min(BV, n - b0)
+        for j in range(nb):
+            i = b0 + j
+            sc[P_IM0 * BV + j] = means[i, 0]
+            sc[P_IM1 * BV + j] = means[i, 1]
+            sc[P_IM2 * BV + j] = means[i, 2]
+            sc[P_IQW * BV + j] = quats[i, 0]
+            sc[P_IQX * BV + j] = quats[i, 1]
+            sc[P_IQY * BV + j] = quats[i, 2]
+            sc[P_IQZ * BV + j] = quats[i, 3]
+            sc[P_IS0 * BV + j] = scales[i, 0]
+            sc[P_IS1 * BV + j] = scales[i, 1]
+            sc[P_IS2 * BV + j] = scales[i, 2]
+            sc[P_IO * BV + j] = opac_in[i]
+        for j in range(nb):  # branch-free: vectorised
+            mx, my, mz = sc[P_IM0 * BV + j], sc[P_IM1 * BV + j], sc[P_IM2 * BV + j]
+            x = R[0] * mx + R[1] * my + R[2] * mz + t0c
+            y = R[3] * mx + R[4] * my + R[5] * mz + t1c
+            z = R[6] * mx + R[7] * my + R[8] * mz + t2c
+            _, _, _, _, _, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
+                sc[P_IQW * BV + j], sc[P_IQX * BV + j], sc[P_IQY * BV + j], sc[P_IQZ * BV + j])
+            sx, sy, sz = sc[P_IS0 * BV + j], sc[P_IS1 * BV + j], sc[P_IS2 * BV + j]
+            M = (q00 * sx, q01 * sy, q02 * sz, q10 * sx, q11 * sy, q12 * sz, q20 * sx, q21 * sy, q22 * sz)
+            Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
+            rz, _, _, _, _, _, _, _, _, _, _, _, _, c00, c01, c11 = _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp,
+                                                                               lyn)
+            det_orig = c00 * c11 - c01 * c01
+            c00 += 0.3
+            c11 += 0.3
+            det = c00 * c11 - c01 * c01
+            o = sc[P_IO * BV + j]
+            ratio = det_orig / det
+            o = (o * math.sqrt(ratio if ratio > 0.0 else 0.0)) if antialiased else o
+            ok = (z >= near) & (z <= far) & (det > 0) & (o >= 1.0 / 255.0)
+            sc[P_OX * BV + j] = x
+            sc[P_OY * BV + j] = y
+            sc[P_ORZ * BV + j] = rz
+            sc[P_OC00 * BV + j] = c00
+            sc[P_OC01 * BV + j] = c01
+            sc[P_OC11 * BV + j] = c11
+            sc[P_ODET * BV + j] = det
+            sc[P_OOP * BV + j] = o
+            sc[P_OOK * BV + j] = 1.0 if ok else 0.0
+        for j in range(nb):
+            i = b0 + j
+            for c in range(PK):
+                rows[i, c] = ZERO
+            rows[i, P_Z] = sc[P_IM0 * BV + j] * R[6] + sc[P_IM1 * BV + j] * R[7] + sc[P_IM2 * BV + j] * R[8] + t2c
+            radii[i, 0] = 0
+            radii[i, 1] = 0
+            if sc[P_OOK * BV + j] == 0.0:
+                continue
+            x, y, rz = sc[P_OX * BV + j], sc[P_OY * BV + j], sc[P_ORZ * BV + j]
+            c00, c01, c11, det = sc[P_OC00 * BV + j], sc[P_OC01 * BV + j], sc[P_OC11 * BV + j], sc[P_ODET * BV + j]
+            o = sc[P_OOP * BV + j]
+            ln255o = math.log(o * 255.0)
+            ext = min(3.33, math.sqrt(2.0 * ln255o))
+            rx = math.ceil(ext * math.sqrt(c00))
+            ry = math.ceil(ext * math.sqrt(c11))
+            if rx <= 0 and ry <= 0:
+                continue
+            u = fx * x * rz + cx
+            v = fy * y * rz + cy
+            if u + 0.5 + rx <= 0 or u + 0.5 - rx >= W or v + 0.5 + ry <= 0 or v + 0.5 - ry >= H:
+                continue
+            _write_row(rows, i, u, v, c11 / det, -c01 / det, c00 / det, o, ln255o)
+            if colors.shape[0]:
+                rows[i, P_R] = colors[i, 0]
+                rows[i, P_G] = colors[i, 1]
+                rows[i, P_BL] = colors[i, 2]
+            radii[i, 0] = np.int32(rx)
+            radii[i, 1] = np.int32(ry)
 
 
 @njit(inline="always")
@@ -294,7 +336,6 @@ def rows_from_projection(xy, conic, opac, depth, rows):
         rows[i, P_Z] = depth[i]
 
 
-BV = 64  # Gaussians per block of the projection VJP
 # planes of the VJP's per-block scratch (float64, BV lanes each): inputs, then outputs
 (V_M0, V_M1, V_M2, V_QW, V_QX, V_QY, V_QZ, V_S0, V_S1, V_S2, V_O, V_VU, V_VV, V_GA, V_GB, V_GC, V_VO, V_VZ,
  V_LIVE, V_GM0, V_GM1, V_GM2, V_GQ0, V_GQ1, V_GQ2, V_GQ3, V_GS0, V_GS1, V_GS2, V_GO) = range(30)
@@ -561,11 +602,13 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty,
             rows[i, P_G] = colors[k, 1]
             rows[i, P_BL] = colors[k, 2]
     rs = np.empty((n, 4), np.int32)  # the boxes in depth order
-    for j in prange(n):  # a branch-free gather first: its cache misses overlap
+    for j in prange(n):
         k = order[j]
-        i = vis[k]
-        perm[j] = i
+        perm[j] = vis[k]
         rank[k] = j
+    for k in prange(n):  # rows read in memory order, the boxes stored at their rank
+        i = vis[k]
+        j = rank[k]
         x0, x1, y0, y1 = _tile_rect(rows[i, P_MX], rows[i, P_MY], radii[i, 0], radii[i, 1], ntx, nty)
         rs[j, 0] = x0
         rs[j, 1] = x1
