@@ -13,12 +13,13 @@ Layout conventions
   (a2, b2, c2) = -log2(e) (A/2, B, C/2) and lo = log2(o) put the opacity and the change
   of base into the exponent: alpha = o exp(-power) = 2^(a2 dx^2 + c2 dy^2 + b2 dx dy + lo),
   two multiplies fewer per pixel.
-* The n visible Gaussians have depth ranks 0..n-1: ``perm`` [n] maps a rank to the
-  Gaussian's index among all N; the backward accumulates its per-Gaussian sums by rank
-  (n rows, not N).
+* The n visible Gaussians, vis [n] ascending indices, have depth ranks 0..n-1: ``perm``
+  [n] maps a rank to the Gaussian's index among all N.  The backward accumulates its
+  per-Gaussian sums at the Gaussian's position in vis (n rows, not N, summed in memory
+  order).
 * Tiles are 16x16 pixels, id = ty * ntx + tx; ``tile_start`` [ntiles+1] offsets into
-  ``ids`` (Gaussian indices, in depth order inside each tile) and ``ranks`` (their depth
-  ranks).
+  ``ids`` (Gaussian indices, in depth order inside each tile) and ``slots`` (their
+  positions in vis).
 * Pixel centres are at integer coordinates (K convention); gsplat's are at +0.5, so
   the tile-box arithmetic below adds 0.5 to reproduce gsplat's tile sets exactly.
 
@@ -588,9 +589,8 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty,
     compositing reads the rows where the projection wrote them: no copy into depth order.
 
     Returns tile_start [ntiles+1] (int64), isect_ids [M] (int32 Gaussian indices, in depth
-    order inside each tile), isect_ranks [M] (int32, their depth ranks: where the backward
-    accumulates), perm [n] (depth rank -> Gaussian index) and rank [n] (position in vis ->
-    depth rank)."""
+    order inside each tile), isect_slots [M] (int32, their positions in vis: where the
+    backward accumulates) and perm [n] (depth rank -> Gaussian index)."""
     n = order.shape[0]
     ntiles = ntx * nty
     perm = np.empty(n, np.int64)
@@ -634,21 +634,22 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty,
             acc += v
     tile_start[ntiles] = acc
     ids = np.empty(acc, np.int32)
-    ranks = np.empty(acc, np.int32)
+    slots = np.empty(acc, np.int32)
     for c in prange(nchunks):
         lo = c * n // nchunks
         hi = (c + 1) * n // nchunks
         for j in range(lo, hi):
             i = perm[j]
+            kk = order[j]
             x0, x1, y0, y1 = rs[j, 0], rs[j, 1], rs[j, 2], rs[j, 3]
             for ty in range(y0, y1):
                 base = ty * ntx
                 for tx in range(x0, x1):
                     p = cnt[c, base + tx]
                     ids[p] = i
-                    ranks[p] = j
+                    slots[p] = kk
                     cnt[c, base + tx] = p + 1
-    return tile_start, ids, ranks, perm, rank
+    return tile_start, ids, slots, perm
 
 
 # --------------------------------------------------------------------------- compositing
@@ -889,45 +890,40 @@ def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_a
 
 
 @njit(parallel=True, **_OPTS)
-def raster_bwd(tlist, wstart, tile_start, ids, ranks, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
-               v_depth, v_alpha, vis, rank, colors_per_visible, g_xy, g_abs, g_geom, g_col):
+def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
+               v_depth, v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
     """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]).
 
-    For each visible Gaussian i = vis[k] (depth rank rank[k]) it writes row i of g_xy
+    For each visible Gaussian i = vis[k] it writes row i of g_xy
     [N,2] = dL/dmeans2d, g_abs [N,2] = the sums of |dL/dmeans2d| over pixels (gsplat's
     absgrad), g_geom [N,5] = dL/d(A, B, C, opacity, z), and g_col = dL/d rgb at row i
     of [N,3] (row k of [n,3] when colors_per_visible).  Rows of culled Gaussians are left
     alone."""
     nw = wstart.shape[0] - 1
     n = vis.shape[0]
-    buf = np.empty((nw, n, NG), np.float32)  # per-worker sums by depth rank
+    buf = np.empty((nw, n, NG), np.float32)  # per-worker sums, row k for vis[k]
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
         st = np.empty(NPB * TS * TS, np.float32)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, ranks, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
+            _tile_bwd(tlist[j], tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
                       v_depth, v_alpha, st, buf, w, rowlast)
-    for k in prange(n):
-        j = rank[k]
-        if k + PREFETCH < n:
-            jp = rank[k + PREFETCH]
-            for c in range(nw):
-                _prefetch_row3_w(buf, c, jp)
+    for k in prange(n):  # buf rows and output rows both in memory order
         for c in range(1, nw):  # sum the workers' partial sums into buf[0]
             for m in range(NG):
-                buf[0, j, m] += buf[c, j, m]
+                buf[0, k, m] += buf[c, k, m]
         i = vis[k]
         for m in range(5):
-            g_geom[i, m] = buf[0, j, 2 + m]
-        g_xy[i, 0] = buf[0, j, 0]
-        g_xy[i, 1] = buf[0, j, 1]
-        g_abs[i, 0] = buf[0, j, 10]
-        g_abs[i, 1] = buf[0, j, 11]
+            g_geom[i, m] = buf[0, k, 2 + m]
+        g_xy[i, 0] = buf[0, k, 0]
+        g_xy[i, 1] = buf[0, k, 1]
+        g_abs[i, 0] = buf[0, k, 10]
+        g_abs[i, 1] = buf[0, k, 11]
         ci = np.int64(k) if colors_per_visible else np.int64(i)
-        g_col[ci, 0] = buf[0, j, 7]
-        g_col[ci, 1] = buf[0, j, 8]
-        g_col[ci, 2] = buf[0, j, 9]
+        g_col[ci, 0] = buf[0, k, 7]
+        g_col[ci, 1] = buf[0, k, 8]
+        g_col[ci, 2] = buf[0, k, 9]
 
 
 NPB = 11  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y, and two per-pixel terms
@@ -938,7 +934,7 @@ NPB = 11  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
-def _tile_bwd(t, tile_start, ids, ranks, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth, v_alpha,
+def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth, v_alpha,
               st, buf, w, rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
     in front of each Gaussian is recovered by division, S accumulates the colour behind
@@ -1003,11 +999,11 @@ def _tile_bwd(t, tile_start, ids, ranks, rows, W, H, ntx, bg, out_T, out_accz, o
         flags = out_flags[k]
         if k - PREFETCH >= k0:
             _prefetch_row(rows, ids[k - PREFETCH])
-            _prefetch_row3_w(buf, w, ranks[k - PREFETCH])
+            _prefetch_row3_w(buf, w, slots[k - PREFETCH])
         if flags == 0:  # composited nothing in this tile: zero gradient, no state change
             continue
         gi = ids[k]
-        g = ranks[k]
+        g = slots[k]
         mx = rows[gi, P_MX]
         my = rows[gi, P_MY]
         A = rows[gi, P_A]

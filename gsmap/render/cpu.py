@@ -12,7 +12,7 @@ Pipeline of one call (numba kernels, no torch math on the hot path):
      and which tile halves each intersection composited in;
   4. with gradients, two autograd nodes wrap the values computed above:
      _Project (means, quats, scales, opacities, T_cam_world) -> (means2d [1,N,2],
-     geom [n,5]: conic, effective opacity and z per depth rank) and _Composite
+     geom [N,5]: conic, effective opacity and z per Gaussian) and _Composite
      (means2d, geom, colours, background) -> (rgb, depth, alpha).  Their backwards are
      raster_bwd (back to front per tile) and project_bwd (the VJP of step 1); both write
      straight into [N,...] gradient arrays, so no gather/scatter runs in torch.
@@ -43,8 +43,8 @@ class _Frame:
     """What one call computed (numpy) and its backward reads; holds no tensors, so the
     autograd nodes that keep it form no reference cycle."""
 
-    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm", "rank",
-                 "tile_start", "ids", "ranks", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha",
+    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm",
+                 "tile_start", "ids", "slots", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha",
                  "T", "accz", "last", "flags", "n_evals", "sched_bwd", "wstart_bwd")
 
     @property
@@ -91,7 +91,7 @@ def _bin(fr: _Frame, colors: np.ndarray, colors_per_visible: bool) -> None:
     into the rows' colour columns; otherwise the rows hold the colours already)."""
     nw = max(1, numba.get_num_threads())
     fr.colors_per_visible = colors_per_visible
-    fr.tile_start, fr.ids, fr.ranks, fr.perm, fr.rank = K.bin_gaussians(
+    fr.tile_start, fr.ids, fr.slots, fr.perm = K.bin_gaussians(
         fr.vis, fr.order, fr.rows, fr.radii, colors, colors_per_visible, fr.ntx, fr.nty, nw * 4)
     fr.sched, fr.wstart = K.make_schedule(np.diff(fr.tile_start), nw)
 
@@ -177,8 +177,8 @@ class _Composite(torch.autograd.Function):
         g_geom = np.zeros((N, 5), np.float32)
         g_col = np.zeros((ctx.ncol, 3), np.float32)
         if n:
-            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.ranks, fr.rows, W, H, fr.ntx,
-                         fr.bg, fr.T, fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis, fr.rank,
+            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.slots, fr.rows, W, H, fr.ntx,
+                         fr.bg, fr.T, fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis,
                          fr.colors_per_visible, g_xy, g_abs, g_geom, g_col)
         target = ctx.target()
         if target is not None:
