@@ -350,19 +350,41 @@ def _sel(c, a):
     return a if c else 0.0
 
 
+@njit(inline="always")
+def _gap(vis, k, N):
+    """[a, b): the indices of the culled Gaussians between vis[k-1] and vis[k] (k = n: after
+    the last visible one).  The gradient kernels zero those rows themselves, so that the
+    outputs need no zeroing pass (vis [n] ascending)."""
+    a = vis[k - 1] + 1 if k > 0 else 0
+    b = vis[k] if k < vis.shape[0] else N
+    return a, b
+
+
+@njit(inline="always")
+def _zero_proj_grads(g_means, g_quats, g_scales, g_opac, a, b):
+    for i in range(a, b):
+        for c in range(3):
+            g_means[i, c] = 0.0
+            g_scales[i, c] = 0.0
+        for c in range(4):
+            g_quats[i, c] = 0.0
+        g_opac[i] = 0.0
+
+
 @njit(parallel=True, fastmath={"reassoc", "contract", "nsz"}, **_OPTS)
 def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, antialiased, vis,
                 v_xy, v_geom, g_means, g_quats, g_scales, g_opac, g_pose):
     """VJP of the projection of the visible Gaussians vis [n] (ascending indices into the
     N inputs), float64 inside.  v_xy [N,2] is dL/dmeans2d, v_geom [N,5] dL/d(A, B, C,
     opacity, z).  Writes rows vis of g_means [N,3], g_quats [N,4], g_scales [N,3], g_opac
-    [N] (float32; the other rows are left alone, those with a zero v get zeros) and
+    [N] (float32; the other rows are zeroed here, those with a zero v get zeros too) and
     per-chunk pose sums g_pose [NCH_POSE,12] (dL/dR row-major, then dL/dt; sum them).
 
     Blocks of BV Gaussians: their inputs are gathered into one flat scratch array, the
     VJP runs branch-free over the block's lanes (so LLVM vectorises it: 4 float64 lanes,
     about a quarter of the scalar instructions), and the results are scattered back."""
     n = vis.shape[0]
+    N = g_means.shape[0]
     nch = NCH_POSE
     R = (Rcw[0, 0], Rcw[0, 1], Rcw[0, 2], Rcw[1, 0], Rcw[1, 1], Rcw[1, 2], Rcw[2, 0], Rcw[2, 1], Rcw[2, 2])
     lxp, lxn, lyp, lyn = _ray_limits(W, H, fx, fy, cx, cy)
@@ -510,6 +532,8 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
                 sc[V_GQ2 * BV + j] = _sel(live, (vqy - yq * dot) / qn)
                 sc[V_GQ3 * BV + j] = _sel(live, (vqz - zq * dot) / qn)
             for j in range(nb):
+                ga, gb = _gap(vis, b0 + j, N)
+                _zero_proj_grads(g_means, g_quats, g_scales, g_opac, ga, gb)
                 i = vis[b0 + j]
                 g_means[i, 0] = sc[V_GM0 * BV + j]
                 g_means[i, 1] = sc[V_GM1 * BV + j]
@@ -522,6 +546,9 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
                 g_scales[i, 1] = sc[V_GS1 * BV + j]
                 g_scales[i, 2] = sc[V_GS2 * BV + j]
                 g_opac[i] = sc[V_GO * BV + j]
+        if ch == nch - 1:
+            ga, gb = _gap(vis, n, N)
+            _zero_proj_grads(g_means, g_quats, g_scales, g_opac, ga, gb)
         g_pose[ch, 0] = dR0
         g_pose[ch, 1] = dR1
         g_pose[ch, 2] = dR2
@@ -889,6 +916,19 @@ def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_a
     return nev
 
 
+@njit(inline="always")
+def _zero_raster_grads(g_xy, g_abs, g_geom, g_col, col_rows, a, b):
+    for i in range(a, b):
+        for c in range(2):
+            g_xy[i, c] = 0.0
+            g_abs[i, c] = 0.0
+        for c in range(5):
+            g_geom[i, c] = 0.0
+        if col_rows:
+            for c in range(3):
+                g_col[i, c] = 0.0
+
+
 @njit(parallel=True, **_OPTS)
 def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
                v_depth, v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
@@ -897,8 +937,8 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T
     For each visible Gaussian i = vis[k] it writes row i of g_xy
     [N,2] = dL/dmeans2d, g_abs [N,2] = the sums of |dL/dmeans2d| over pixels (gsplat's
     absgrad), g_geom [N,5] = dL/d(A, B, C, opacity, z), and g_col = dL/d rgb at row i
-    of [N,3] (row k of [n,3] when colors_per_visible).  Rows of culled Gaussians are left
-    alone."""
+    of [N,3] (row k of [n,3] when colors_per_visible).  Rows of culled Gaussians are
+    zeroed here (vis [n] ascending)."""
     nw = wstart.shape[0] - 1
     n = vis.shape[0]
     buf = np.empty((nw, n, NG), np.float32)  # per-worker sums, row k for vis[k]
@@ -909,7 +949,13 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T
         for j in range(wstart[w], wstart[w + 1]):
             _tile_bwd(tlist[j], tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
                       v_depth, v_alpha, st, buf, w, rowlast)
+    N = g_xy.shape[0]
     for k in prange(n):  # buf rows and output rows both in memory order
+        ga, gb = _gap(vis, k, N)
+        _zero_raster_grads(g_xy, g_abs, g_geom, g_col, not colors_per_visible, ga, gb)
+        if k == n - 1:
+            ga, gb = _gap(vis, n, N)
+            _zero_raster_grads(g_xy, g_abs, g_geom, g_col, not colors_per_visible, ga, gb)
         for c in range(1, nw):  # sum the workers' partial sums into buf[0]
             for m in range(NG):
                 buf[0, k, m] += buf[c, k, m]

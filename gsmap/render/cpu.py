@@ -134,12 +134,14 @@ class _Project(torch.autograd.Function):
         means, quats, scales, opac = (_f32(t) for t in ctx.saved_tensors)
         N, n = fr.N, fr.perm.shape[0]
         R64, t64, fx, fy, cx, cy, W, H, aa = fr.cam
-        g_m = np.zeros((N, 3), np.float32)
-        g_q = np.zeros((N, 4), np.float32)
-        g_s = np.zeros((N, 3), np.float32)
-        g_o = np.zeros(N, np.float32)
+        run = n > 0 and (v_means2d is not None or v_geom is not None)
+        new = np.empty if run else np.zeros  # the kernel writes every row, zeros for the culled
+        g_m = new((N, 3), np.float32)
+        g_q = new((N, 4), np.float32)
+        g_s = new((N, 3), np.float32)
+        g_o = new(N, np.float32)
         g_pose = np.zeros((K.NCH_POSE, 12))
-        if n and (v_means2d is not None or v_geom is not None):
+        if run:
             v_xy = np.zeros((N, 2), np.float32) if v_means2d is None else _f32(v_means2d.reshape(N, 2))
             v_g = np.zeros((N, 5), np.float32) if v_geom is None else _f32(v_geom)
             K.project_bwd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, aa, fr.vis, v_xy, v_g,
@@ -172,10 +174,11 @@ class _Composite(torch.autograd.Function):
         v_rgb = np.zeros((H, W, 3), np.float32) if v_rgb is None else _f32(v_rgb)
         v_depth = np.zeros((H, W), np.float32) if v_depth is None else _f32(v_depth)
         v_alpha = np.zeros((H, W), np.float32) if v_alpha is None else _f32(v_alpha)
-        g_xy = np.zeros((N, 2), np.float32)
-        g_abs = np.zeros((N, 2), np.float32)
-        g_geom = np.zeros((N, 5), np.float32)
-        g_col = np.zeros((ctx.ncol, 3), np.float32)
+        new = np.empty if n else np.zeros  # the kernel writes every row, zeros for the culled
+        g_xy = new((N, 2), np.float32)
+        g_abs = new((N, 2), np.float32)
+        g_geom = new((N, 5), np.float32)
+        g_col = new((ctx.ncol, 3), np.float32)
         if n:
             K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.slots, fr.rows, W, H, fr.ntx,
                          fr.bg, fr.T, fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis,
