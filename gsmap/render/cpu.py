@@ -24,7 +24,11 @@ from __future__ import annotations
 import weakref
 from typing import Optional
 
-import numba
+from ._numba_startup import preload_cython_blas
+
+preload_cython_blas()  # before numba's first cache load: see _numba_startup
+
+import numba  # noqa: E402
 import numpy as np
 import torch
 from torch import Tensor
