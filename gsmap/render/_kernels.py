@@ -866,8 +866,8 @@ def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_a
             pa = np.uint64(128 * hh + 8 * ra0)
             pb = np.uint64(128 * hh + 8 * ra1 + 8)
             nev += np.int64(pb - pa)
-            nst = ZERO
-            ncomp = ZERO
+            nst = False  # any pixel stopped / composited in the run (or-reductions: cheaper than counts)
+            ncomp = False
             for p in range(pa, pb):
                 dx = mx - st[F_PX + p]
                 dy = my - st[F_PY + p]
@@ -886,16 +886,16 @@ def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_a
                 # composited: nT; stopped here: -Tp (finished); otherwise unchanged
                 st[F_T + p] = nT if comp else (-Tp if stop else Tp)
                 st[F_L + p] = kf if comp else st[F_L + p]
-                nst += ONE if stop else ZERO
-                ncomp += ONE if comp else ZERO
-            if ncomp > ZERO:
+                nst |= stop
+                ncomp |= comp
+            if ncomp:
                 flags |= 1 << hh
-            if nst > ZERO:  # some pixels finished: recount the run's half rows (rare)
-                nalive -= np.int64(nst)
+            if nst:  # some pixels finished: recount the run's half rows (rare)
                 for r in range(ra0, ra1 + 1):
                     c = 0
                     for l in range(8):
                         c += 1 if st[F_T + np.uint64(128 * hh + 8 * r + l)] > ZERO else 0
+                    nalive -= alive[16 * hh + r] - c
                     alive[16 * hh + r] = c
         out_flags[k] = flags
     for py in range(y0, y1):
