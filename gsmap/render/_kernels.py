@@ -193,10 +193,48 @@ def _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn):
     return rz, tx, ty, j00, j02, j11, j12, a0, a1, a2, b0, b1, b2, c00, c01, c11
 
 
-# planes of the projection's per-block scratch (float64, BV lanes each)
-(P_IM0, P_IM1, P_IM2, P_IQW, P_IQX, P_IQY, P_IQZ, P_IS0, P_IS1, P_IS2, P_IO,
- P_OX, P_OY, P_ORZ, P_OC00, P_OC01, P_OC11, P_ODET, P_OOP, P_OOK) = range(20)
+# planes of the per-block scratch of the projection and its VJP (float64, BV lanes each): the
+# Gaussians' inputs first (shared), then each kernel's own
+(G_M0, G_M1, G_M2, G_QW, G_QX, G_QY, G_QZ, G_S0, G_S1, G_S2, G_O) = range(11)
+(P_OX, P_OY, P_ORZ, P_OC00, P_OC01, P_OC11, P_ODET, P_OOP, P_OOK) = range(11, 20)
 NPP = 20
+
+
+@njit(inline="always")
+def _gather_inputs(sc, j, i, means, quats, scales, opac):
+    """Lane j of the input planes from Gaussian i."""
+    sc[G_M0 * BV + j] = means[i, 0]
+    sc[G_M1 * BV + j] = means[i, 1]
+    sc[G_M2 * BV + j] = means[i, 2]
+    sc[G_QW * BV + j] = quats[i, 0]
+    sc[G_QX * BV + j] = quats[i, 1]
+    sc[G_QY * BV + j] = quats[i, 2]
+    sc[G_QZ * BV + j] = quats[i, 3]
+    sc[G_S0 * BV + j] = scales[i, 0]
+    sc[G_S1 * BV + j] = scales[i, 1]
+    sc[G_S2 * BV + j] = scales[i, 2]
+    sc[G_O * BV + j] = opac[i]
+
+
+@njit(inline="always")
+def _camera_frame(sc, j, R, t0c, t1c, t2c):
+    """Lane j: the mean mu, its camera-frame point (x, y, z), the unit quaternion (w, x, y, z),
+    its norm, its rotation matrix q00..q22 and the scales s (a flat tuple: numba's parfor
+    analysis rejects tuples nested in the result); _factor gives M and Wm from them."""
+    mu0, mu1, mu2 = sc[G_M0 * BV + j], sc[G_M1 * BV + j], sc[G_M2 * BV + j]
+    x = R[0] * mu0 + R[1] * mu1 + R[2] * mu2 + t0c
+    y = R[3] * mu0 + R[4] * mu1 + R[5] * mu2 + t1c
+    z = R[6] * mu0 + R[7] * mu1 + R[8] * mu2 + t2c
+    qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
+        sc[G_QW * BV + j], sc[G_QX * BV + j], sc[G_QY * BV + j], sc[G_QZ * BV + j])
+    return (mu0, mu1, mu2, x, y, z, qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22,
+            sc[G_S0 * BV + j], sc[G_S1 * BV + j], sc[G_S2 * BV + j])
+
+
+@njit(inline="always")
+def _factor(q00, q01, q02, q10, q11, q12, q20, q21, q22, s0, s1, s2):
+    """M = Q diag(s), row-major 9-tuple: cov = M M^T."""
+    return (q00 * s0, q01 * s1, q02 * s2, q10 * s0, q11 * s1, q12 * s2, q20 * s0, q21 * s1, q22 * s2)
 
 
 @njit(parallel=True, **_OPTS)
@@ -220,35 +258,18 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
         b0 = blk * BV
         nb = min(BV, n - b0)
         for j in range(nb):
-            i = b0 + j
-            sc[P_IM0 * BV + j] = means[i, 0]
-            sc[P_IM1 * BV + j] = means[i, 1]
-            sc[P_IM2 * BV + j] = means[i, 2]
-            sc[P_IQW * BV + j] = quats[i, 0]
-            sc[P_IQX * BV + j] = quats[i, 1]
-            sc[P_IQY * BV + j] = quats[i, 2]
-            sc[P_IQZ * BV + j] = quats[i, 3]
-            sc[P_IS0 * BV + j] = scales[i, 0]
-            sc[P_IS1 * BV + j] = scales[i, 1]
-            sc[P_IS2 * BV + j] = scales[i, 2]
-            sc[P_IO * BV + j] = opac_in[i]
+            _gather_inputs(sc, j, b0 + j, means, quats, scales, opac_in)
         for j in range(nb):  # branch-free: vectorised
-            mx, my, mz = sc[P_IM0 * BV + j], sc[P_IM1 * BV + j], sc[P_IM2 * BV + j]
-            x = R[0] * mx + R[1] * my + R[2] * mz + t0c
-            y = R[3] * mx + R[4] * my + R[5] * mz + t1c
-            z = R[6] * mx + R[7] * my + R[8] * mz + t2c
-            _, _, _, _, _, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
-                sc[P_IQW * BV + j], sc[P_IQX * BV + j], sc[P_IQY * BV + j], sc[P_IQZ * BV + j])
-            sx, sy, sz = sc[P_IS0 * BV + j], sc[P_IS1 * BV + j], sc[P_IS2 * BV + j]
-            M = (q00 * sx, q01 * sy, q02 * sz, q10 * sx, q11 * sy, q12 * sz, q20 * sx, q21 * sy, q22 * sz)
-            Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
+            (_, _, _, x, y, z, _, _, _, _, _, q00, q01, q02, q10, q11, q12, q20, q21, q22, s0, s1,
+             s2) = _camera_frame(sc, j, R, t0c, t1c, t2c)
+            Wm = _mm3(R, _factor(q00, q01, q02, q10, q11, q12, q20, q21, q22, s0, s1, s2))  # cov_cam = Wm Wm^T
             rz, _, _, _, _, _, _, _, _, _, _, _, _, c00, c01, c11 = _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp,
                                                                                lyn)
             det_orig = c00 * c11 - c01 * c01
             c00 += 0.3
             c11 += 0.3
             det = c00 * c11 - c01 * c01
-            o = sc[P_IO * BV + j]
+            o = sc[G_O * BV + j]
             ratio = det_orig / det
             o = (o * math.sqrt(ratio if ratio > 0.0 else 0.0)) if antialiased else o
             ok = (z >= near) & (z <= far) & (det > 0) & (o >= 1.0 / 255.0)
@@ -265,7 +286,7 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
             i = b0 + j
             for c in range(PK):
                 rows[i, c] = ZERO
-            rows[i, P_Z] = sc[P_IM0 * BV + j] * R[6] + sc[P_IM1 * BV + j] * R[7] + sc[P_IM2 * BV + j] * R[8] + t2c
+            rows[i, P_Z] = sc[G_M0 * BV + j] * R[6] + sc[G_M1 * BV + j] * R[7] + sc[G_M2 * BV + j] * R[8] + t2c
             radii[i, 0] = 0
             radii[i, 1] = 0
             if sc[P_OOK * BV + j] == 0.0:
@@ -337,9 +358,9 @@ def rows_from_projection(xy, conic, opac, depth, rows):
         rows[i, P_Z] = depth[i]
 
 
-# planes of the VJP's per-block scratch (float64, BV lanes each): inputs, then outputs
-(V_M0, V_M1, V_M2, V_QW, V_QX, V_QY, V_QZ, V_S0, V_S1, V_S2, V_O, V_VU, V_VV, V_GA, V_GB, V_GC, V_VO, V_VZ,
- V_LIVE, V_GM0, V_GM1, V_GM2, V_GQ0, V_GQ1, V_GQ2, V_GQ3, V_GS0, V_GS1, V_GS2, V_GO) = range(30)
+# the VJP's own planes (after the shared input planes G_*)
+(V_VU, V_VV, V_GA, V_GB, V_GC, V_VO, V_VZ, V_LIVE, V_GM0, V_GM1, V_GM2, V_GQ0, V_GQ1, V_GQ2, V_GQ3, V_GS0, V_GS1,
+ V_GS2, V_GO) = range(11, 30)
 NVP = 30
 
 
@@ -400,17 +421,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
             nb = min(BV, hi - b0)
             for j in range(nb):
                 i = vis[b0 + j]
-                sc[V_M0 * BV + j] = means[i, 0]
-                sc[V_M1 * BV + j] = means[i, 1]
-                sc[V_M2 * BV + j] = means[i, 2]
-                sc[V_QW * BV + j] = quats[i, 0]
-                sc[V_QX * BV + j] = quats[i, 1]
-                sc[V_QY * BV + j] = quats[i, 2]
-                sc[V_QZ * BV + j] = quats[i, 3]
-                sc[V_S0 * BV + j] = scales[i, 0]
-                sc[V_S1 * BV + j] = scales[i, 1]
-                sc[V_S2 * BV + j] = scales[i, 2]
-                sc[V_O * BV + j] = opac_in[i]
+                _gather_inputs(sc, j, i, means, quats, scales, opac_in)
                 sc[V_VU * BV + j] = v_xy[i, 0]
                 sc[V_VV * BV + j] = v_xy[i, 1]
                 sc[V_GA * BV + j] = v_geom[i, 0]
@@ -423,15 +434,10 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
                 sc[V_LIVE * BV + j] = 1.0 if live else 0.0
             for j in range(nb):  # branch-free: vectorised
                 live = sc[V_LIVE * BV + j] != 0.0
-                mu0, mu1, mu2 = sc[V_M0 * BV + j], sc[V_M1 * BV + j], sc[V_M2 * BV + j]
-                x = R[0] * mu0 + R[1] * mu1 + R[2] * mu2 + t0c
-                y = R[3] * mu0 + R[4] * mu1 + R[5] * mu2 + t1c
-                z = R[6] * mu0 + R[7] * mu1 + R[8] * mu2 + t2c
-                qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22 = _quat_rot(
-                    sc[V_QW * BV + j], sc[V_QX * BV + j], sc[V_QY * BV + j], sc[V_QZ * BV + j])
-                s0, s1, s2 = sc[V_S0 * BV + j], sc[V_S1 * BV + j], sc[V_S2 * BV + j]
-                M = (q00 * s0, q01 * s1, q02 * s2, q10 * s0, q11 * s1, q12 * s2, q20 * s0, q21 * s1, q22 * s2)
-                Wm = _mm3(R, M)  # camera-frame M: cov_cam = Wm Wm^T
+                (mu0, mu1, mu2, x, y, z, qw, qx, qy, qz, qn, q00, q01, q02, q10, q11, q12, q20, q21, q22, s0, s1,
+                 s2) = _camera_frame(sc, j, R, t0c, t1c, t2c)
+                M = _factor(q00, q01, q02, q10, q11, q12, q20, q21, q22, s0, s1, s2)
+                Wm = _mm3(R, M)  # cov_cam = Wm Wm^T
                 rz, tx, ty, j00, j02, j11, j12, a0, a1, a2, b0_, b1, b2, c00, c01, c11 = _ewa_cov2d(
                     x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn)
                 ux = x * rz
@@ -442,7 +448,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
                 c11b = c11 + 0.3
                 det = c00b * c11b - c01 * c01
                 X00, X01, X11 = c11b / det, -c01 / det, c00b / det
-                o = sc[V_O * BV + j]
+                o = sc[G_O * BV + j]
                 vo = sc[V_VO * BV + j]
                 # conic = inv(cov2d_blur): dL/dCov = -X G X, G symmetric with G01 = vB / 2
                 G00 = sc[V_GA * BV + j]
