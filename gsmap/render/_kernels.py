@@ -953,8 +953,8 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T
         st = np.empty(NPB * TS * TS, np.float32)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
-                      v_depth, v_alpha, st, buf, w, rowlast)
+            _tile_bwd(tlist[j], tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags,
+                      v_rgb, v_depth, v_alpha, st, buf, w, rowlast)
     N = g_xy.shape[0]
     for k in prange(n):  # buf rows and output rows both in memory order
         ga, gb = _gap(vis, k, N)
@@ -986,8 +986,8 @@ NPB = 11  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
-def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth, v_alpha,
-              st, buf, w, rowlast):
+def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth,
+              v_alpha, st, buf, w, rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
     in front of each Gaussian is recovered by division, S accumulates the colour behind
     it.  The per-Gaussian sums over pixels are reassociated (vector reductions, one per

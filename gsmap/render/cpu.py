@@ -3,8 +3,8 @@
 Pipeline of one call (numba kernels, no torch math on the hot path):
   1. project_nograd: EWA projection of all N Gaussians (float64 inside): means2d, conics,
      effective opacities, depths, radii (0 = culled);
-  2. binning: one radix argsort of the visible depths, a gather of their tile boxes in
-     depth order, one parallel stable scatter of Gaussian indices into per-tile lists (the
+  2. binning: one radix argsort of the visible depths, their tile boxes stored in depth
+     order, one parallel stable scatter of Gaussian indices into per-tile lists (the
      compositing reads the projection's 64-byte rows in place), a balanced static tile
      schedule;
   3. raster_fwd: rgb + z compositing per tile, writing rgb, expected depth and alpha, and
@@ -47,9 +47,9 @@ class _Frame:
     """What one call computed (numpy) and its backward reads; holds no tensors, so the
     autograd nodes that keep it form no reference cycle."""
 
-    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm",
-                 "tile_start", "ids", "slots", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha",
-                 "T", "accz", "last", "flags", "n_evals", "sched_bwd", "wstart_bwd")
+    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm", "tile_start", "ids",
+                 "slots", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha", "T", "accz",
+                 "last", "flags", "n_evals", "sched_bwd", "wstart_bwd")
 
     @property
     def n_isect(self) -> int:
