@@ -2,9 +2,9 @@
 
 numba's first compile or cache load in a process imports ``numba.np.arraymath``, which runs
 ``import scipy.linalg.cython_blas`` only to learn whether BLAS is there (``_check_blas``).
-That imports the whole ``scipy.linalg`` package first, 0.2-0.4 s on the 2-core benchmark
-machine, about a third of gsmap's import-plus-first-render time; the renderer's kernels call
-no BLAS.  ``preload_cython_blas`` loads that one extension module under its full name
+That imports the whole ``scipy.linalg`` package first: 0.2-0.4 s of numba's first dispatch
+on the 2-core benchmark machine measured alone, about 0.1 s of gsmap's import-plus-first-render
+in alternating fresh processes (0.80 -> 0.72 s); the renderer's kernels call no BLAS.  ``preload_cython_blas`` loads that one extension module under its full name
 instead (a few ms): numba's check finds it in ``sys.modules``, and numba's BLAS binding,
 should any numba code call ``np.dot``, imports it by the same name and gets the same module.
 When ``scipy.linalg`` itself is imported later it is imported as usual, and the preloaded
