@@ -196,8 +196,8 @@ def _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn):
 # planes of the per-block scratch of the projection and its VJP (float64, BV lanes each): the
 # Gaussians' inputs first (shared), then each kernel's own
 (G_M0, G_M1, G_M2, G_QW, G_QX, G_QY, G_QZ, G_S0, G_S1, G_S2, G_O) = range(11)
-(P_OX, P_OY, P_ORZ, P_OC00, P_OC01, P_OC11, P_ODET, P_OOP, P_OOK) = range(11, 20)
-NPP = 20
+(P_OX, P_OY, P_OZ, P_ORZ, P_OC00, P_OC01, P_OC11, P_ODET, P_OOP, P_OOK) = range(11, 21)
+NPP = 21
 
 
 @njit(inline="always")
@@ -275,6 +275,7 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
             ok = (z >= near) & (z <= far) & (det > 0) & (o >= 1.0 / 255.0)
             sc[P_OX * BV + j] = x
             sc[P_OY * BV + j] = y
+            sc[P_OZ * BV + j] = z
             sc[P_ORZ * BV + j] = rz
             sc[P_OC00 * BV + j] = c00
             sc[P_OC01 * BV + j] = c01
@@ -286,7 +287,7 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
             i = b0 + j
             for c in range(PK):
                 rows[i, c] = ZERO
-            rows[i, P_Z] = sc[G_M0 * BV + j] * R[6] + sc[G_M1 * BV + j] * R[7] + sc[G_M2 * BV + j] * R[8] + t2c
+            rows[i, P_Z] = sc[P_OZ * BV + j]
             radii[i, 0] = 0
             radii[i, 1] = 0
             if sc[P_OOK * BV + j] == 0.0:
