@@ -928,7 +928,8 @@ def _zero_raster_grads(g_xy, g_abs, g_geom, g_col, col_rows, a, b):
     for i in range(a, b):
         for c in range(2):
             g_xy[i, c] = 0.0
-            g_abs[i, c] = 0.0
+            if g_abs is not None:
+                g_abs[i, c] = 0.0
         for c in range(5):
             g_geom[i, c] = 0.0
         if col_rows:
@@ -943,7 +944,7 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T
 
     For each visible Gaussian i = vis[k] it writes row i of g_xy
     [N,2] = dL/dmeans2d, g_abs [N,2] = the sums of |dL/dmeans2d| over pixels (gsplat's
-    absgrad), g_geom [N,5] = dL/d(A, B, C, opacity, z), and g_col = dL/d rgb at row i
+    absgrad; None skips them: a tenth of the kernel, compiled out), g_geom [N,5] = dL/d(A, B, C, opacity, z), and g_col = dL/d rgb at row i
     of [N,3] (row k of [n,3] when colors_per_visible).  Rows of culled Gaussians are
     zeroed here (vis [n] ascending)."""
     nw = wstart.shape[0] - 1
@@ -955,7 +956,7 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
             _tile_bwd(tlist[j], tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags,
-                      v_rgb, v_depth, v_alpha, st, buf, w, rowlast)
+                      v_rgb, v_depth, v_alpha, g_abs, st, buf, w, rowlast)
     N = g_xy.shape[0]
     for k in prange(n):  # buf rows and output rows both in memory order
         ga, gb = _gap(vis, k, N)
@@ -971,8 +972,9 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T
             g_geom[i, m] = buf[0, k, 2 + m]
         g_xy[i, 0] = buf[0, k, 0]
         g_xy[i, 1] = buf[0, k, 1]
-        g_abs[i, 0] = buf[0, k, 10]
-        g_abs[i, 1] = buf[0, k, 11]
+        if g_abs is not None:
+            g_abs[i, 0] = buf[0, k, 10]
+            g_abs[i, 1] = buf[0, k, 11]
         ci = np.int64(k) if colors_per_visible else np.int64(i)
         g_col[ci, 0] = buf[0, k, 7]
         g_col[ci, 1] = buf[0, k, 8]
@@ -988,7 +990,7 @@ NPB = 11  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
 def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth,
-              v_alpha, st, buf, w, rowlast):
+              v_alpha, g_abs, st, buf, w, rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
     in front of each Gaussian is recovered by division, S accumulates the colour behind
     it.  The per-Gaussian sums over pixels are reassociated (vector reductions, one per
@@ -1072,8 +1074,8 @@ def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, o
         B2 = rows[gi, P_B2]
         C2 = rows[gi, P_C2]
         lo = rows[gi, P_LO]
-        gmx = ZERO
-        gmy = ZERO
+        sx = ZERO
+        sy = ZERO
         gA = ZERO
         gB = ZERO
         gC = ZERO
@@ -1142,15 +1144,14 @@ def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, o
                 gA += HALF * dx * dx * vs
                 gB += dx * dy * vs
                 gC += HALF * dy * dy * vs
-                vmx = (A * dx + B * dy) * vs
-                vmy = (B * dx + C * dy) * vs
-                gmx += vmx
-                gmy += vmy
-                amx += abs(vmx)
-                amy += abs(vmy)
+                sx += dx * vs  # dL/dmeans2d = conic . (sum dx vs, sum dy vs)
+                sy += dy * vs
+                if g_abs is not None:  # None: numba prunes the branch at compile time
+                    amx += abs((A * dx + B * dy) * vs)
+                    amy += abs((B * dx + C * dy) * vs)
         if hit:
-            buf[w, g, 0] += gmx
-            buf[w, g, 1] += gmy
+            buf[w, g, 0] += A * sx + B * sy
+            buf[w, g, 1] += B * sx + C * sy
             buf[w, g, 2] += gA
             buf[w, g, 3] += gB
             buf[w, g, 4] += gC
@@ -1159,5 +1160,6 @@ def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, o
             buf[w, g, 7] += gr
             buf[w, g, 8] += gg
             buf[w, g, 9] += gb
-            buf[w, g, 10] += amx
-            buf[w, g, 11] += amy
+            if g_abs is not None:
+                buf[w, g, 10] += amx
+                buf[w, g, 11] += amy

@@ -41,6 +41,7 @@ def rasterize(
     background: Optional[Tensor] = None,
     mode: str = "classic",
     sh_degree: Optional[int] = None,
+    absgrad: bool = False,
 ) -> Render:
     """Render RGB, expected z-depth and alpha of ``gaussians`` seen by ``camera``.
 
@@ -49,20 +50,25 @@ def rasterize(
     background: [3] colour composited as rgb + (1 - alpha) * background.
     mode: "classic" (3DGS) or "antialiased" (gsplat's opacity compensation).
     sh_degree: SH degree to evaluate when colours are SH [N,K,3] (default: all of K).
+    absgrad: also give info["means2d"] an ``absgrad`` [1,N,2] in the backward, the sums of
+             |dL/dmeans2d| over pixels (gsplat's, for DefaultStrategy(absgrad=True));
+             cpu and cuda backends.
     Differentiable w.r.t. every Gaussian tensor and camera.T_cam_world.
     """
     b = _resolve(backend, gaussians)
     if b == "cpu":
         from .cpu import rasterize_cpu
 
-        return rasterize_cpu(gaussians, camera, background=background, mode=mode, sh_degree=sh_degree)
+        return rasterize_cpu(gaussians, camera, background=background, mode=mode, sh_degree=sh_degree,
+                             absgrad=absgrad)
     if b == "reference":
         from .reference import rasterize_reference
 
         return rasterize_reference(gaussians, camera, background=background, mode=mode, sh_degree=sh_degree)
     from .cuda import rasterize_cuda
 
-    return rasterize_cuda(gaussians, camera, background=background, mode=mode, sh_degree=sh_degree)
+    return rasterize_cuda(gaussians, camera, background=background, mode=mode, sh_degree=sh_degree,
+                          absgrad=absgrad)
 
 
 @torch.no_grad()

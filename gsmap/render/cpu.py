@@ -168,7 +168,7 @@ class _Composite(torch.autograd.Function):
         ctx.fr = fr
         ctx.ncol = colors.shape[0]
         ctx.bg_grad = bg is not None and bg.requires_grad
-        ctx.target = weakref.ref(absgrad_target)
+        ctx.target = None if absgrad_target is None else weakref.ref(absgrad_target)
         return torch.from_numpy(fr.rgb), torch.from_numpy(fr.depth_img), torch.from_numpy(fr.alpha)
 
     @staticmethod
@@ -180,14 +180,14 @@ class _Composite(torch.autograd.Function):
         v_alpha = np.zeros((H, W), np.float32) if v_alpha is None else _f32(v_alpha)
         new = np.empty if n else np.zeros  # the kernel writes every row, zeros for the culled
         g_xy = new((N, 2), np.float32)
-        g_abs = new((N, 2), np.float32)
+        g_abs = None if ctx.target is None else new((N, 2), np.float32)
         g_geom = new((N, 5), np.float32)
         g_col = new((ctx.ncol, 3), np.float32)
         if n:
             K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.slots, fr.rows, W, H, fr.ntx,
                          fr.bg, fr.T, fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis,
                          fr.colors_per_visible, g_xy, g_abs, g_geom, g_col)
-        target = ctx.target()
+        target = None if ctx.target is None else ctx.target()
         if target is not None:
             target.absgrad = torch.from_numpy(g_abs).unsqueeze(0)  # gsplat's absgrad, [1,N,2]
         g_bg = None
@@ -204,6 +204,7 @@ def rasterize_cpu(
     background: Optional[Tensor] = None,
     mode: str = "classic",
     sh_degree: Optional[int] = None,
+    absgrad: bool = False,
 ) -> Render:
     if mode not in ("classic", "antialiased"):
         raise ValueError(f"unknown mode {mode!r}")
@@ -240,7 +241,7 @@ def rasterize_cpu(
     if need_grad:
         means2d_b, geom = _Project.apply(means, quats, scales, opac, Tcw, fr)
         means2d = means2d_b[0]
-        rgb, depth_img, alpha = _Composite.apply(means2d, geom, col_t, bg_t, fr, means2d_b)
+        rgb, depth_img, alpha = _Composite.apply(means2d, geom, col_t, bg_t, fr, means2d_b if absgrad else None)
     else:
         means2d = rows_t[:, K.P_MX:K.P_MY + 1]
         means2d_b = means2d[None]

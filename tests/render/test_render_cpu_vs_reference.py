@@ -188,7 +188,10 @@ def test_compositing_kernel_exact_inputs():
     assert_grad_close(g_geom[:, 3], ref_l[2].grad, "opacities", rel=1e-4)
     assert_grad_close(rgb_l.grad, ref_l[3].grad, "colors", rel=1e-4)
     assert_grad_close(g_geom[:, 4], ref_l[4].grad, "depth channel", rel=1e-4)
-    assert xy_l.absgrad.shape == (1, xy.shape[0], 2) and torch.all(xy_l.absgrad[0] >= xy_l.grad.abs())
+    # sum |.| >= |sum|; the gradient is conic . (sum dx vs, sum dy vs), the absgrad sums |conic . (dx, dy) vs|:
+    # the same terms rounded differently, so equality (one pixel) holds to float32 rounding only
+    assert xy_l.absgrad.shape == (1, xy.shape[0], 2)
+    assert torch.all(xy_l.absgrad[0] >= xy_l.grad.abs() * (1 - 1e-5))
 
 
 def test_thread_count_does_not_change_forward():

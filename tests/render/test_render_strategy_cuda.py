@@ -35,7 +35,7 @@ def test_default_strategy_step(absgrad):
     for step in range(3):
         gs = Gaussians(params["means"], params["quats"], torch.exp(params["scales"]),
                        torch.sigmoid(params["opacities"]), params["colors"])
-        r = rasterize(gs, cam, backend="cpu")
+        r = rasterize(gs, cam, backend="cpu", absgrad=absgrad)
         r.means2d.retain_grad()  # Render.means2d [N,2] and info["means2d"] [1,N,2] share the grad
         strat.step_pre_backward(params, opts, state, step, r.info)
         loss = (r.rgb - 0.5).abs().mean() + 0.01 * r.depth.mean()
@@ -44,6 +44,7 @@ def test_default_strategy_step(absgrad):
             key = r.info["means2d"]
             grad = key.absgrad if absgrad else key.grad
             assert grad is not None and grad.shape == (1, n0, 2)
+            assert hasattr(key, "absgrad") == absgrad  # computed only when asked for, as gsplat
             vis = r.radii > 0
             assert grad[0, vis].abs().sum() > 0 and torch.all(grad[0, ~vis] == 0)
             if not absgrad:
@@ -59,12 +60,20 @@ def test_default_strategy_step(absgrad):
 
 def test_absgrad_dominates_grad():
     g, cam = edge_case_scene(1)
-    gs, c = clone_inputs(g, cam)
-    r = rasterize(gs, c, backend="cpu")
-    m = r.info["means2d"]
-    m.retain_grad()
-    scalar_loss(r, loss_weights(cam.height, cam.width)).backward()
-    assert torch.all(m.absgrad + 1e-6 >= m.grad.abs())
+    grads = {}
+    for absgrad in (True, False):
+        gs, c = clone_inputs(g, cam)
+        r = rasterize(gs, c, backend="cpu", absgrad=absgrad)
+        m = r.info["means2d"]
+        m.retain_grad()
+        scalar_loss(r, loss_weights(cam.height, cam.width)).backward()
+        assert hasattr(m, "absgrad") == absgrad
+        if absgrad:
+            assert m.absgrad.shape == m.grad.shape and torch.all(m.absgrad + 1e-6 >= m.grad.abs())
+            assert m.absgrad.abs().sum() > m.grad.abs().sum()  # sums of |.| exceed |sums| somewhere
+        grads[absgrad] = m.grad, gs.means.grad, gs.opacities.grad
+    for a, b in zip(grads[True], grads[False]):  # the flag changes no gradient
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
 
 
 needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
