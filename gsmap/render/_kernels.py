@@ -43,6 +43,7 @@ from numba.core.extending import intrinsic
 
 F32 = np.float32
 ALPHA_THR = np.float32(1.0 / 255.0)
+LOG2_ALPHA_THR = np.float32(np.log2(1.0 / 255.0))  # the compositing tests log2(alpha) >= this
 ALPHA_MAX = np.float32(0.99)
 T_MIN = np.float32(1e-4)
 HALF = np.float32(0.5)
@@ -109,18 +110,24 @@ def _prefetch_row3_w(typingctx, arr, w, i):
 
 
 @njit(inline="always")
-def exp2_clamped(t):
-    """2^t in float32 for t <= 0 (relative error ~1e-7), branch-free so that loops over
-    pixels vectorise; t is clamped to [-126, 0] first.  2^t = 2^r 2^x with r = rint(t)
-    (exponent bits) and x = t - r in [-1/2, 1/2] (polynomial, evaluated as Estrin's
-    scheme: its dependency chain is shorter than Horner's, and the compositing loops wait
-    on this chain)."""
-    t = min(max(t, T_LO), ZERO)
+def exp2_unclamped(t):
+    """2^t in float32 for t in [-126, 127] (relative error ~1e-7), branch-free so that loops
+    over pixels vectorise; outside that range a meaningless (possibly non-finite) value.
+    2^t = 2^r 2^x with r = rint(t) (exponent bits) and x = t - r in [-1/2, 1/2]
+    (polynomial, evaluated as Estrin's scheme: its dependency chain is shorter than
+    Horner's, and the compositing loops wait on this chain)."""
     r = np.rint(t)
     x = t - r
     x2 = x * x
     poly = (ONE + E1 * x) + x2 * ((E2 + E3 * x) + x2 * ((E4 + E5 * x) + x2 * E6))
     return poly * _bits_to_f32(np.int32((np.int32(r) + np.int32(127)) << np.int32(23)))
+
+
+@njit(inline="always")
+def exp2_clamped(t):
+    """exp2_unclamped of t clamped to [-126, 0]: finite for every t (the backward masks by
+    multiplying, so even its skipped pixels need finite values)."""
+    return exp2_unclamped(min(max(t, T_LO), ZERO))
 
 
 # --------------------------------------------------------------------------- projection
@@ -879,10 +886,13 @@ def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_a
                 dx = mx - st[F_PX + p]
                 dy = my - st[F_PY + p]
                 tn = A2 * dx * dx + C2 * dy * dy + B2 * dx * dy  # -log2(e) power
-                a = min(ALPHA_MAX, exp2_clamped(tn + lo))
+                tl = tn + lo  # log2(alpha) before the clamp at 0.99
+                # the selects below drop every value computed for an invalid pixel, so the
+                # exponential needs no clamping (tl >= log2(1/255) bounds it where it counts)
+                a = min(ALPHA_MAX, exp2_unclamped(tl))
                 Tp = st[F_T + p]
                 nT = Tp * (ONE - a)
-                valid = (tn <= ZERO) & (a >= ALPHA_THR) & (Tp > ZERO)
+                valid = (tn <= ZERO) & (tl >= LOG2_ALPHA_THR) & (Tp > ZERO)
                 comp = valid & (nT > T_MIN)
                 stop = valid & (nT <= T_MIN)
                 w = (a * Tp) if comp else ZERO
@@ -942,11 +952,11 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T
                v_depth, v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
     """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]).
 
-    For each visible Gaussian i = vis[k] it writes row i of g_xy
-    [N,2] = dL/dmeans2d, g_abs [N,2] = the sums of |dL/dmeans2d| over pixels (gsplat's
-    absgrad; None skips them: a tenth of the kernel, compiled out), g_geom [N,5] = dL/d(A, B, C, opacity, z), and g_col = dL/d rgb at row i
-    of [N,3] (row k of [n,3] when colors_per_visible).  Rows of culled Gaussians are
-    zeroed here (vis [n] ascending)."""
+    For each visible Gaussian i = vis[k] it writes row i of g_xy [N,2] = dL/dmeans2d,
+    g_abs [N,2] = the sums of |dL/dmeans2d| over pixels (gsplat's absgrad; None skips
+    them, compiled out: about a twentieth of the kernel), g_geom [N,5] = dL/d(A, B, C,
+    opacity, z), and g_col = dL/d rgb at row i of [N,3] (row k of [n,3] when
+    colors_per_visible).  Rows of culled Gaussians are zeroed here (vis [n] ascending)."""
     nw = wstart.shape[0] - 1
     n = vis.shape[0]
     buf = np.empty((nw, n, NG), np.float32)  # per-worker sums, row k for vis[k]
@@ -1110,9 +1120,11 @@ def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, o
                 dx = mx - st[B_PX + p]
                 dy = my - st[B_PY + p]
                 tn = A2 * dx * dx + C2 * dy * dy + B2 * dx * dy  # -log2(e) power
-                araw = exp2_clamped(tn + lo)  # o exp(-power)
+                tl = tn + lo
+                araw = exp2_clamped(tl)  # o exp(-power)
                 a = min(ALPHA_MAX, araw)
-                vf = np.float32((kf <= st[B_L + p]) & (tn <= ZERO) & (a >= ALPHA_THR))
+                # the forward's tests
+                vf = np.float32((kf <= st[B_L + p]) & (tn <= ZERO) & (tl >= LOG2_ALPHA_THR))
                 ra = ONE / (ONE - a)
                 Tc = st[B_T + p]
                 Tp = Tc * ra  # transmittance in front of this Gaussian
