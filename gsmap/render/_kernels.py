@@ -6,10 +6,12 @@ Layout conventions
 * ``rows`` [N, PK] float32, one 64-byte cache line per Gaussian, written by the
   projection in the Gaussians' order and read in place by the compositing (the tile lists
   hold Gaussian indices), hold everything the compositing reads about one Gaussian:
-  mx my A B C o z r g b ex ey a2 b2 c2 lo
+  mx my A B C o z r g b bx by a2 b2 c2 lo
   where (A, B, C) is the conic (power = 0.5(A dx^2 + C dy^2) + B dx dy), z the depth
-  channel, and ex, ey = sqrt(q cov_xx), sqrt(q cov_yy) the half extents of the ellipse
-  where alpha >= 1/255 (q = 2 ln(o / (1/255)) + margin bounds its Mahalanobis^2).
+  channel, and bx, by the pixel columns and rows [lo, hi] of the bounding box of the
+  ellipse where alpha >= 1/255 (half extents sqrt(q cov_xx), sqrt(q cov_yy), q = 2 ln(o /
+  (1/255)) + margin bounds its Mahalanobis^2), each span two int16 in the float's bits:
+  the compositing clamps them to the tile instead of rounding extents per tile.
   (a2, b2, c2) = -log2(e) (A/2, B, C/2) and lo = log2(o) put the opacity and the change
   of base into the exponent: alpha = o exp(-power) = 2^(a2 dx^2 + c2 dy^2 + b2 dx dy + lo),
   two multiplies fewer per pixel.
@@ -52,7 +54,7 @@ ZERO = np.float32(0.0)
 TS = 16
 PK = 16  # floats per packed Gaussian
 # columns of a packed row
-P_MX, P_MY, P_A, P_B, P_C, P_O, P_Z, P_R, P_G, P_BL, P_EX, P_EY, P_A2, P_B2, P_C2, P_LO = range(16)
+P_MX, P_MY, P_A, P_B, P_C, P_O, P_Z, P_R, P_G, P_BL, P_BX, P_BY, P_A2, P_B2, P_C2, P_LO = range(16)
 NG = 12  # per-Gaussian gradient slots: mx my A B C o z r g b |mx| |my|
 NCH_POSE = 64  # chunks of the projection VJP, each with its own pose-gradient sum
 BV = 64  # Gaussians per block of the projection and its VJP (vectorised over a block)
@@ -76,6 +78,16 @@ def _bits_to_f32(typingctx, x):
         def codegen(context, builder, signature, args):
             return builder.bitcast(args[0], llir.FloatType())
         return types.float32(x), codegen
+    return None
+
+
+@intrinsic
+def _f32_to_bits(typingctx, x):
+    """Reinterpret the bits of a float32 as an int32."""
+    if isinstance(x, types.Float) and x.bitwidth == 32:
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], llir.IntType(32))
+        return types.int32(x), codegen
     return None
 
 
@@ -346,11 +358,40 @@ def _write_row(rows, i, u, v, A64, B64, C64, o64, ln255o):
         q = np.float32(2.0 * ln255o)
         q = q * np.float32(1.001) + np.float32(0.05)  # margin: superset of alpha >= 1/255
     if A > 0 and detc > 0:  # half extents of the ellipse: sqrt(q cov_xx), sqrt(q cov_yy)
-        rows[i, P_EX] = np.sqrt(q * C / detc)
-        rows[i, P_EY] = np.sqrt(q * A / detc)
+        c0, c1 = _pixel_span(np.float32(u), np.sqrt(q * C / detc))
+        r0, r1 = _pixel_span(np.float32(v), np.sqrt(q * A / detc))
     else:  # degenerate: no pruning inside the tile
-        rows[i, P_EX] = np.float32(np.inf)
-        rows[i, P_EY] = np.float32(np.inf)
+        c0, r0, c1, r1 = SPAN_LO, SPAN_LO, SPAN_HI, SPAN_HI
+    rows[i, P_BX] = _pack_span(c0, c1)
+    rows[i, P_BY] = _pack_span(r0, r1)
+
+
+SPAN_LO = -1  # pixel boxes are stored clamped to [SPAN_LO, SPAN_HI] (int16; images narrower than 32767)
+SPAN_HI = 32767
+_F_LO = np.float32(-2.0)
+_F_HI = np.float32(40000.0)
+
+
+@njit(inline="always")
+def _pixel_span(c, e):
+    """Pixel indices [ceil(c - e), floor(c + e)] (float32 arithmetic, as the compositing
+    once computed them per tile), clamped to [SPAN_LO, SPAN_HI]: inside any tile of an
+    image narrower than SPAN_HI the same span."""
+    lo = _ceil(min(max(c - e, _F_LO), _F_HI))
+    hi = _floor(min(max(c + e, _F_LO), _F_HI))
+    return min(max(lo, SPAN_LO), SPAN_HI), min(max(hi, SPAN_LO), SPAN_HI)
+
+
+@njit(inline="always")
+def _pack_span(lo, hi):
+    """Two int16 (lo, hi) in the bits of one float32 (a slot of the row)."""
+    return _bits_to_f32(np.int32((hi << 16) | (lo & 0xFFFF)))
+
+
+@njit(inline="always")
+def _unpack_span(f):
+    b = np.int64(_f32_to_bits(f))  # sign-extended: the high half is b >> 16
+    return ((b & 0xFFFF) ^ 0x8000) - 0x8000, b >> 16
 
 
 @njit(parallel=True, **_OPTS)
@@ -710,16 +751,16 @@ def _ceil(x):
 
 
 @njit(inline="always")
-def _box(mx, my, ex, ey, x0, x1, y0, y1):
+def _box(bx, by, x0, x1, y0, y1):
     """Rows [r0, r1] and lane range [h0, h1) (whole 8-lane halves) of the tile covered by
-    the ellipse's bounding box (half extents ex, ey); r0 > r1 or h0 >= h1 when empty."""
-    if ey < np.float32(1e30):
-        r0 = max(y0, _ceil(my - ey))
-        r1 = min(y1 - 1, _floor(my + ey))
-        c0 = max(x0, _ceil(mx - ex))
-        c1 = min(x1 - 1, _floor(mx + ex))
-    else:
-        r0, r1, c0, c1 = y0, y1 - 1, x0, x1 - 1
+    the ellipse's bounding box (the packed spans bx, by of its row); r0 > r1 or h0 >= h1
+    when empty."""
+    c0, c1 = _unpack_span(bx)
+    r0, r1 = _unpack_span(by)
+    r0 = max(y0, r0)
+    r1 = min(y1 - 1, r1)
+    c0 = max(x0, c0)
+    c1 = min(x1 - 1, c1)
     if c1 < c0:
         return 1, 0, 16, 0
     return r0, r1, (0 if c0 < x0 + 8 else 8), (8 if c1 < x0 + 8 else 16)
@@ -864,7 +905,7 @@ def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_a
         cg = rows[gi, P_G]
         cb = rows[gi, P_BL]
         kf = np.float32(k - k0)
-        r0, r1, h0, h1 = _box(mx, my, rows[gi, P_EX], rows[gi, P_EY], x0, x1, y0, y1)
+        r0, r1, h0, h1 = _box(rows[gi, P_BX], rows[gi, P_BY], x0, x1, y0, y1)
         if r1 < r0:
             continue
         flags = 0
@@ -1096,7 +1137,7 @@ def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, o
         gz = ZERO
         amx = ZERO
         amy = ZERO
-        r0, r1, h0, h1 = _box(mx, my, rows[gi, P_EX], rows[gi, P_EY], x0, x1, y0, y1)
+        r0, r1, h0, h1 = _box(rows[gi, P_BX], rows[gi, P_BY], x0, x1, y0, y1)
         hit = False
         for hh in range(h0 >> 3, h1 >> 3):
             if (flags >> hh) & 1 == 0:

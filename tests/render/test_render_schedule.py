@@ -1,5 +1,6 @@
 """The cpu backend's tile schedule and visible-set helpers (numba kernels)."""
 
+import numba
 import numpy as np
 import pytest
 
@@ -38,3 +39,52 @@ def test_visible_depth_keys_sort_like_depths():
     assert keys.dtype == np.uint32
     np.testing.assert_array_equal(np.argsort(keys, kind="stable"), np.argsort(rows[vis, K.P_Z], kind="stable"))
     np.testing.assert_array_equal(K.radix_argsort_u32(keys), np.argsort(keys, kind="stable"))
+
+
+@numba.njit
+def _span_round_trip(lo, hi):  # in compiled code: the packed float's bits never pass through Python
+    return K._unpack_span(K._pack_span(lo, hi))
+
+
+def test_packed_pixel_spans_round_trip():
+    for lo, hi in [(-1, -1), (-1, 0), (0, 15), (-1, 32767), (37, 12), (32767, 32767), (5, -1), (32767, -1)]:
+        assert _span_round_trip(lo, hi) == (lo, hi)
+
+
+def test_tile_box_is_the_ellipse_box_clamped_to_the_tile():
+    """_box reads the pixel spans the projection stored in a row: in every tile they must
+    give the box of the float32 extents sqrt(q cov) around the float32 mean, clamped."""
+    rng = np.random.default_rng(3)
+    n = 400
+    xy = np.c_[rng.uniform(-40, 200, n), rng.uniform(-40, 120, n)].astype(np.float32)
+    a, c = rng.uniform(0.01, 2.0, n), rng.uniform(0.01, 2.0, n)
+    b = rng.uniform(-0.9, 0.9, n) * np.sqrt(a * c)
+    conic = np.c_[a, b, c].astype(np.float32)
+    op = rng.uniform(0.0, 1.0, n).astype(np.float32)
+    rows = np.empty((n, K.PK), np.float32)
+    K.rows_from_projection(xy, conic, op, np.ones(n, np.float32), rows)
+    A, B, C = conic.T
+    detc = A * C - B * B
+    q = np.where(op >= K.ALPHA_THR, np.float32(2.0 * np.log(255.0 * op.astype(np.float64))) * np.float32(1.001)
+                 + np.float32(0.05), np.float32(0.0)).astype(np.float32)
+    ex, ey = np.sqrt(q * C / detc).astype(np.float32), np.sqrt(q * A / detc).astype(np.float32)
+    W, H = 160, 96
+    checked = 0
+    for i in range(n):
+        c0g, c1g = np.ceil(xy[i, 0] - ex[i]), np.floor(xy[i, 0] + ex[i])
+        r0g, r1g = np.ceil(xy[i, 1] - ey[i]), np.floor(xy[i, 1] + ey[i])
+        for x0 in range(0, W, 16):
+            for y0 in range(0, H, 16):
+                r0, r1, h0, h1 = K._box(rows[i, K.P_BX], rows[i, K.P_BY], x0, x0 + 16, y0, y0 + 16)
+                c0, c1 = max(x0, c0g), min(x0 + 15, c1g)
+                if c1 < c0:
+                    assert h1 <= h0
+                    continue
+                want = (max(y0, r0g), min(y0 + 15, r1g))
+                if want[1] < want[0]:
+                    assert r1 < r0  # no rows (the spans are clamped to the image, so the values differ)
+                else:
+                    assert (r0, r1) == want
+                assert (h0, h1) == (0 if c0 < x0 + 8 else 8, 8 if c1 < x0 + 8 else 16)
+                checked += r1 >= r0
+    assert checked > 100
