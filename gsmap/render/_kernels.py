@@ -650,15 +650,21 @@ def radix_argsort_u32(keys):
 def _tile_rect(mx, my, rx, ry, ntx, nty):
     """Tile box (x0, x1, y0, y1), [x0,x1) x [y0,y1), of a Gaussian at (mx, my) (float32, as
     the compositing reads them) with pixel radii (rx, ry), as gsplat's isect_tiles (its
-    pixel centres are ours + 0.5); empty when culled."""
-    if rx <= 0 or ry <= 0:
-        return 0, 0, 0, 0
-    gx = (mx + HALF) / np.float32(TS)
-    gy = (my + HALF) / np.float32(TS)
-    trx = np.float32(rx) / np.float32(TS)
-    try_ = np.float32(ry) / np.float32(TS)
-    return (min(max(0, math.floor(gx - trx)), ntx), min(max(0, math.ceil(gx + trx)), ntx),
-            min(max(0, math.floor(gy - try_)), nty), min(max(0, math.ceil(gy + try_)), nty))
+    pixel centres are ours + 0.5); empty when culled.  Branch-free float arithmetic (the
+    division by the tile size is exact), so that the loop over Gaussians vectorises."""
+    inv = np.float32(1.0 / TS)
+    gx = (mx + HALF) * inv
+    gy = (my + HALF) * inv
+    trx = np.float32(rx) * inv
+    try_ = np.float32(ry) * inv
+    fx, fy = np.float32(ntx), np.float32(nty)
+    x0 = min(max(ZERO, np.floor(gx - trx)), fx)
+    x1 = min(max(ZERO, np.ceil(gx + trx)), fx)
+    y0 = min(max(ZERO, np.floor(gy - try_)), fy)
+    y1 = min(max(ZERO, np.ceil(gy + try_)), fy)
+    ok = (rx > 0) & (ry > 0)
+    return (np.int32(x0) if ok else 0, np.int32(x1) if ok else 0,
+            np.int32(y0) if ok else 0, np.int32(y1) if ok else 0)
 
 
 @njit(parallel=True, **_OPTS)
@@ -683,19 +689,23 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty,
             rows[i, P_R] = colors[k, 0]
             rows[i, P_G] = colors[k, 1]
             rows[i, P_BL] = colors[k, 2]
-    rs = np.empty((n, 4), np.int32)  # the boxes in depth order
     for j in prange(n):
         k = order[j]
         perm[j] = vis[k]
         rank[k] = j
-    for k in prange(n):  # rows read in memory order, the boxes stored at their rank
+    rect = np.empty((n, 4), np.int32)
+    for k in prange(n):  # rows read in memory order (vectorised), ...
         i = vis[k]
-        j = rank[k]
         x0, x1, y0, y1 = _tile_rect(rows[i, P_MX], rows[i, P_MY], radii[i, 0], radii[i, 1], ntx, nty)
-        rs[j, 0] = x0
-        rs[j, 1] = x1
-        rs[j, 2] = y0
-        rs[j, 3] = y1
+        rect[k, 0] = x0
+        rect[k, 1] = x1
+        rect[k, 2] = y0
+        rect[k, 3] = y1
+    rs = np.empty((n, 4), np.int32)  # ... the boxes then stored in depth order
+    for k in prange(n):
+        j = rank[k]
+        for c in range(4):
+            rs[j, c] = rect[k, c]
     cnt = np.zeros((nchunks, ntiles), np.int64)
     for c in prange(nchunks):
         lo = c * n // nchunks
