@@ -377,8 +377,8 @@ def _pixel_span(c, e):
     """Pixel indices [ceil(c - e), floor(c + e)] (float32 arithmetic, as the compositing
     once computed them per tile), clamped to [SPAN_LO, SPAN_HI]: inside any tile of an
     image narrower than SPAN_HI the same span."""
-    lo = _ceil(min(max(c - e, _F_LO), _F_HI))
-    hi = _floor(min(max(c + e, _F_LO), _F_HI))
+    lo = np.int64(np.ceil(min(max(c - e, _F_LO), _F_HI)))
+    hi = np.int64(np.floor(min(max(c + e, _F_LO), _F_HI)))
     return min(max(lo, SPAN_LO), SPAN_HI), min(max(hi, SPAN_LO), SPAN_HI)
 
 
@@ -745,19 +745,6 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty,
 
 
 # --------------------------------------------------------------------------- compositing
-
-
-@njit(inline="always")
-def _floor(x):
-    """floor of a float32 as int64 (inlined; math.floor calls a helper)."""
-    i = np.int64(x)
-    return i - 1 if np.float32(i) > x else i
-
-
-@njit(inline="always")
-def _ceil(x):
-    i = np.int64(x)
-    return i + 1 if np.float32(i) < x else i
 
 
 @njit(inline="always")
