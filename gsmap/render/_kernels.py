@@ -866,22 +866,26 @@ def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_a
     y1 = min(y0 + TS, H)
     k0 = tile_start[t]
     nalive = 0  # pixels still compositing
-    for r in range(2 * TS):
-        alive[r] = 0
-    for r in range(TS):
-        for l in range(TS):
-            p = _pix(r, l)
-            inside = (y0 + r < y1) and (x0 + l < x1)
-            nalive += 1 if inside else 0
-            alive[16 * (l >> 3) + r] += 1 if inside else 0
-            st[F_T + p] = ONE if inside else -ONE
-            st[F_L + p] = -ONE
-            st[F_R + p] = ZERO
-            st[F_G + p] = ZERO
-            st[F_B + p] = ZERO
-            st[F_Z + p] = ZERO
-            st[F_PX + p] = np.float32(x0 + l)
-            st[F_PY + p] = np.float32(y0 + r)
+    for hh in range(2):  # in plane order, 8 pixels at a time (vectorised)
+        xh = x0 + 8 * hh
+        for r in range(TS):
+            base = np.uint64(128 * hh + 8 * r)
+            rin = y0 + r < y1
+            c = 0
+            for l in range(8):
+                p = base + np.uint64(l)
+                inside = rin & (xh + l < x1)
+                c += 1 if inside else 0
+                st[F_T + p] = ONE if inside else -ONE
+                st[F_L + p] = -ONE
+                st[F_R + p] = ZERO
+                st[F_G + p] = ZERO
+                st[F_B + p] = ZERO
+                st[F_Z + p] = ZERO
+                st[F_PX + p] = np.float32(xh + l)
+                st[F_PY + p] = np.float32(y0 + r)
+            alive[16 * hh + r] = c
+            nalive += c
     nev = 0
     k1 = tile_start[t + 1]
     for k in range(k0, k1):
@@ -953,22 +957,37 @@ def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_a
                     nalive -= alive[16 * hh + r] - c
                     alive[16 * hh + r] = c
         out_flags[k] = flags
-    for py in range(y0, y1):
-        for px in range(x0, x1):
-            p = _pix(py - y0, px - x0)
-            Tf = abs(st[F_T + p])
-            a = ONE - Tf
-            accz = st[F_Z + p]
-            out_rgb[py, px, 0] = st[F_R + p] + Tf * bg[0]
-            out_rgb[py, px, 1] = st[F_G + p] + Tf * bg[1]
-            out_rgb[py, px, 2] = st[F_B + p] + Tf * bg[2]
-            out_depth[py, px] = accz / a if a > ZERO else ZERO
-            out_alpha[py, px] = a
-            out_T[py, px] = Tf
-            out_accz[py, px] = accz
-            lf = st[F_L + p]
-            out_last[py, px] = np.int32(k0 + np.int64(lf)) if lf >= ZERO else -1
+    for hh in range(2):  # outputs in plane order: whole halves branch-free (vectorised)
+        xh = x0 + 8 * hh
+        nx = min(8, x1 - xh)
+        for r in range(y1 - y0):
+            base = np.uint64(128 * hh + 8 * r)
+            if nx == 8:
+                for l in range(8):
+                    _write_pixel(st, base + np.uint64(l), y0 + r, xh + l, k0, bg, out_rgb, out_depth, out_alpha,
+                                 out_T, out_accz, out_last)
+            else:
+                for l in range(nx):
+                    _write_pixel(st, base + np.uint64(l), y0 + r, xh + l, k0, bg, out_rgb, out_depth, out_alpha,
+                                 out_T, out_accz, out_last)
     return nev
+
+
+@njit(inline="always")
+def _write_pixel(st, p, py, px, k0, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last):
+    """The forward's outputs at pixel (py, px) from its state at plane offset p."""
+    Tf = abs(st[F_T + p])
+    a = ONE - Tf
+    accz = st[F_Z + p]
+    out_rgb[py, px, 0] = st[F_R + p] + Tf * bg[0]
+    out_rgb[py, px, 1] = st[F_G + p] + Tf * bg[1]
+    out_rgb[py, px, 2] = st[F_B + p] + Tf * bg[2]
+    out_depth[py, px] = accz / a if a > ZERO else ZERO
+    out_alpha[py, px] = a
+    out_T[py, px] = Tf
+    out_accz[py, px] = accz
+    lf = st[F_L + p]
+    out_last[py, px] = np.int32(k0 + np.int64(lf)) if lf >= ZERO else -1
 
 
 @njit(inline="always")
