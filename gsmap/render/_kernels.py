@@ -82,6 +82,26 @@ def _bits_to_f32(typingctx, x):
 
 
 @intrinsic
+def _f64_to_bits(typingctx, x):
+    """Reinterpret the bits of a float64 as an int64."""
+    if isinstance(x, types.Float) and x.bitwidth == 64:
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], llir.IntType(64))
+        return types.int64(x), codegen
+    return None
+
+
+@intrinsic
+def _bits_to_f64(typingctx, x):
+    """Reinterpret the bits of an int64 as a float64."""
+    if isinstance(x, types.Integer) and x.bitwidth == 64:
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], llir.DoubleType())
+        return types.float64(x), codegen
+    return None
+
+
+@intrinsic
 def _f32_to_bits(typingctx, x):
     """Reinterpret the bits of a float32 as an int32."""
     if isinstance(x, types.Float) and x.bitwidth == 32:
@@ -215,8 +235,8 @@ def _ewa_cov2d(x, y, z, Wm, fx, fy, lxp, lxn, lyp, lyn):
 # planes of the per-block scratch of the projection and its VJP (float64, BV lanes each): the
 # Gaussians' inputs first (shared), then each kernel's own
 (G_M0, G_M1, G_M2, G_QW, G_QX, G_QY, G_QZ, G_S0, G_S1, G_S2, G_O) = range(11)
-(P_OX, P_OY, P_OZ, P_ORZ, P_OC00, P_OC01, P_OC11, P_ODET, P_OOP, P_OOK) = range(11, 21)
-NPP = 21
+(P_OX, P_OY, P_OZ, P_ORZ, P_OC00, P_OC01, P_OC11, P_ODET, P_OOP, P_OOK, P_ORX, P_ORY) = range(11, 23)
+NPP = 23
 
 
 @njit(inline="always")
@@ -274,6 +294,8 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
     nblk = (n + BV - 1) // BV
     for blk in prange(nblk):
         sc = np.empty(NPP * BV, np.float64)
+        rv = np.empty(10 * BV, np.float32)  # float32 row values per lane
+        sp = np.empty(4 * BV, np.int32)  # pixel spans per lane
         b0 = blk * BV
         nb = min(BV, n - b0)
         for j in range(nb):
@@ -302,6 +324,24 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
             sc[P_ODET * BV + j] = det
             sc[P_OOP * BV + j] = o
             sc[P_OOK * BV + j] = 1.0 if ok else 0.0
+        for j in range(nb):  # extents and row values, branch-free: vectorised
+            x, y, rz = sc[P_OX * BV + j], sc[P_OY * BV + j], sc[P_ORZ * BV + j]
+            c00, c01, c11, det = sc[P_OC00 * BV + j], sc[P_OC01 * BV + j], sc[P_OC11 * BV + j], sc[P_ODET * BV + j]
+            o = sc[P_OOP * BV + j]
+            ln255o = _log_ge1(o * 255.0)  # o >= 1/255 where it counts
+            ext = min(3.33, math.sqrt(2.0 * ln255o))
+            rx = np.ceil(ext * math.sqrt(c00))
+            ry = np.ceil(ext * math.sqrt(c11))
+            u = fx * x * rz + cx
+            v = fy * y * rz + cy
+            keep = ((sc[P_OOK * BV + j] != 0.0) & ((rx > 0) | (ry > 0)) & (u + 0.5 + rx > 0) & (u + 0.5 - rx < W)
+                    & (v + 0.5 + ry > 0) & (v + 0.5 - ry < H))
+            sc[P_OOK * BV + j] = 1.0 if keep else 0.0
+            sc[P_ORX * BV + j] = rx
+            sc[P_ORY * BV + j] = ry
+            (rv[0 * BV + j], rv[1 * BV + j], rv[2 * BV + j], rv[3 * BV + j], rv[4 * BV + j], rv[5 * BV + j],
+             rv[6 * BV + j], rv[7 * BV + j], rv[8 * BV + j], rv[9 * BV + j], sp[0 * BV + j], sp[1 * BV + j],
+             sp[2 * BV + j], sp[3 * BV + j]) = _row_values(u, v, c11 / det, -c01 / det, c00 / det, o, ln255o)
         for j in range(nb):
             i = b0 + j
             for c in range(PK):
@@ -311,63 +351,75 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
             radii[i, 1] = 0
             if sc[P_OOK * BV + j] == 0.0:
                 continue
-            x, y, rz = sc[P_OX * BV + j], sc[P_OY * BV + j], sc[P_ORZ * BV + j]
-            c00, c01, c11, det = sc[P_OC00 * BV + j], sc[P_OC01 * BV + j], sc[P_OC11 * BV + j], sc[P_ODET * BV + j]
-            o = sc[P_OOP * BV + j]
-            ln255o = math.log(o * 255.0)
-            ext = min(3.33, math.sqrt(2.0 * ln255o))
-            rx = math.ceil(ext * math.sqrt(c00))
-            ry = math.ceil(ext * math.sqrt(c11))
-            if rx <= 0 and ry <= 0:
-                continue
-            u = fx * x * rz + cx
-            v = fy * y * rz + cy
-            if u + 0.5 + rx <= 0 or u + 0.5 - rx >= W or v + 0.5 + ry <= 0 or v + 0.5 - ry >= H:
-                continue
-            _write_row(rows, i, u, v, c11 / det, -c01 / det, c00 / det, o, ln255o)
+            _store_row(rows, i, (rv[0 * BV + j], rv[1 * BV + j], rv[2 * BV + j], rv[3 * BV + j], rv[4 * BV + j],
+                                 rv[5 * BV + j], rv[6 * BV + j], rv[7 * BV + j], rv[8 * BV + j], rv[9 * BV + j],
+                                 sp[0 * BV + j], sp[1 * BV + j], sp[2 * BV + j], sp[3 * BV + j]))
             if colors.shape[0]:
                 rows[i, P_R] = colors[i, 0]
                 rows[i, P_G] = colors[i, 1]
                 rows[i, P_BL] = colors[i, 2]
-            radii[i, 0] = np.int32(rx)
-            radii[i, 1] = np.int32(ry)
+            radii[i, 0] = np.int32(sc[P_ORX * BV + j])
+            radii[i, 1] = np.int32(sc[P_ORY * BV + j])
 
 
 @njit(inline="always")
-def _write_row(rows, i, u, v, A64, B64, C64, o64, ln255o):
-    """Means, conic, opacity, ellipse half extents and the exponent's coefficients of row
-    i, rounded to float32 first (the extents are computed from the float32 conic the
-    compositing uses; ln255o = ln(255 o64) only sizes them, with a margin)."""
+def _log_ge1(x):
+    """Natural log of a float64 x >= 1 (finite), branch-free so that loops vectorise (numba's
+    math.log is a libm call): x = 2^e m, m in [sqrt(1/2), sqrt(2)), log m = 2 atanh(s) with
+    s = (m - 1) / (m + 1), |s| < 0.172, summed to s^19 (relative error < 1e-16)."""
+    b = _f64_to_bits(x)
+    m = _bits_to_f64((b & 0x000FFFFFFFFFFFFF) | 0x3FF0000000000000)  # [1, 2)
+    # the biased exponent as a float64 without an int64 -> float64 conversion (none in AVX2)
+    e = _bits_to_f64((b >> 52) | 0x4330000000000000) - (4503599627370496.0 + 1023.0)
+    big = m > 1.4142135623730951
+    m = m * 0.5 if big else m
+    e = e + 1.0 if big else e
+    s = (m - 1.0) / (m + 1.0)
+    z = s * s
+    poly = 1.0 + z * (1.0 / 3 + z * (1.0 / 5 + z * (1.0 / 7 + z * (1.0 / 9 + z * (1.0 / 11 + z * (
+        1.0 / 13 + z * (1.0 / 15 + z * (1.0 / 17 + z * (1.0 / 19)))))))))
+    return e * 0.6931471805599453 + 2.0 * s * poly
+
+
+@njit(inline="always")
+def _row_values(u, v, A64, B64, C64, o64, ln255o):
+    """What a row holds besides the depth and colour, branch-free: the float32 conic, opacity,
+    exponent coefficients and the pixel spans (int32) of the ellipse's box (computed from
+    the float32 conic the compositing uses; ln255o = ln(255 o64) only sizes it, with a
+    margin).  Returns (mx, my, A, B, C, o, a2, b2, c2, lo, c0, c1, r0, r1)."""
     A = np.float32(A64)
     B = np.float32(B64)
     C = np.float32(C64)
     o = np.float32(o64)
-    rows[i, P_MX] = u
-    rows[i, P_MY] = v
-    rows[i, P_A] = A
-    rows[i, P_B] = B
-    rows[i, P_C] = C
-    rows[i, P_O] = o
-    rows[i, P_A2] = np.float32(A64 * (0.5 * NLOG2E))
-    rows[i, P_B2] = np.float32(B64 * NLOG2E)
-    rows[i, P_C2] = np.float32(C64 * (0.5 * NLOG2E))
-    rows[i, P_LO] = np.float32((ln255o - LN255) * -NLOG2E)  # log2(o)
     detc = A * C - B * B
-    q = np.float32(0.0)
-    if o >= ALPHA_THR:
-        q = np.float32(2.0 * ln255o)
-        q = q * np.float32(1.001) + np.float32(0.05)  # margin: superset of alpha >= 1/255
-    if A > 0 and detc > 0:  # half extents of the ellipse: sqrt(q cov_xx), sqrt(q cov_yy)
-        c0, c1 = _pixel_span(np.float32(u), np.sqrt(q * C / detc))
-        r0, r1 = _pixel_span(np.float32(v), np.sqrt(q * A / detc))
-    else:  # degenerate: no pruning inside the tile
-        c0, r0, c1, r1 = SPAN_LO, SPAN_LO, SPAN_HI, SPAN_HI
+    q = np.float32(2.0 * ln255o) * np.float32(1.001) + np.float32(0.05)  # margin: superset of alpha >= 1/255
+    q = q if o >= ALPHA_THR else np.float32(0.0)
+    pd = (A > 0) & (detc > 0)  # else degenerate: no pruning inside the tile
+    # half extents of the ellipse: sqrt(q cov_xx), sqrt(q cov_yy) (not finite when degenerate)
+    c0, c1 = _pixel_span(np.float32(u), np.sqrt(q * C / detc))
+    r0, r1 = _pixel_span(np.float32(v), np.sqrt(q * A / detc))
+    return (np.float32(u), np.float32(v), A, B, C, o, np.float32(A64 * (0.5 * NLOG2E)), np.float32(B64 * NLOG2E),
+            np.float32(C64 * (0.5 * NLOG2E)), np.float32((ln255o - LN255) * -NLOG2E),  # the last: log2(o)
+            c0 if pd else SPAN_LO, c1 if pd else SPAN_HI, r0 if pd else SPAN_LO, r1 if pd else SPAN_HI)
+
+
+@njit(inline="always")
+def _store_row(rows, i, vals):
+    """Row i from _row_values' tuple (the spans packed two to a float)."""
+    (rows[i, P_MX], rows[i, P_MY], rows[i, P_A], rows[i, P_B], rows[i, P_C], rows[i, P_O], rows[i, P_A2],
+     rows[i, P_B2], rows[i, P_C2], rows[i, P_LO], c0, c1, r0, r1) = vals
     rows[i, P_BX] = _pack_span(c0, c1)
     rows[i, P_BY] = _pack_span(r0, r1)
 
 
-SPAN_LO = -1  # pixel boxes are stored clamped to [SPAN_LO, SPAN_HI] (int16; images narrower than 32767)
-SPAN_HI = 32767
+@njit(inline="always")
+def _write_row(rows, i, u, v, A64, B64, C64, o64, ln255o):
+    """Means, conic, opacity, pixel box and the exponent's coefficients of row i."""
+    _store_row(rows, i, _row_values(u, v, A64, B64, C64, o64, ln255o))
+
+
+SPAN_LO = np.int32(-1)  # pixel boxes are stored clamped to [SPAN_LO, SPAN_HI] (int16; images narrower than 32767)
+SPAN_HI = np.int32(32767)
 _F_LO = np.float32(-2.0)
 _F_HI = np.float32(40000.0)
 
@@ -377,8 +429,8 @@ def _pixel_span(c, e):
     """Pixel indices [ceil(c - e), floor(c + e)] (float32 arithmetic, as the compositing
     once computed them per tile), clamped to [SPAN_LO, SPAN_HI]: inside any tile of an
     image narrower than SPAN_HI the same span."""
-    lo = np.int64(np.ceil(min(max(c - e, _F_LO), _F_HI)))
-    hi = np.int64(np.floor(min(max(c + e, _F_LO), _F_HI)))
+    lo = np.int32(np.ceil(min(max(c - e, _F_LO), _F_HI)))  # int32: a vector conversion in AVX2
+    hi = np.int32(np.floor(min(max(c + e, _F_LO), _F_HI)))
     return min(max(lo, SPAN_LO), SPAN_HI), min(max(hi, SPAN_LO), SPAN_HI)
 
 
