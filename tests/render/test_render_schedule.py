@@ -1,4 +1,4 @@
-"""The cpu backend's tile schedule and visible-set helpers (numba kernels)."""
+"""The cpu backend's kernel helpers: tile schedule, visible-set keys, pixel boxes, the own log."""
 
 import numba
 import numpy as np
@@ -88,3 +88,19 @@ def test_tile_box_is_the_ellipse_box_clamped_to_the_tile():
                 assert (h0, h1) == (0 if c0 < x0 + 8 else 8, 8 if c1 < x0 + 8 else 16)
                 checked += r1 >= r0
     assert checked > 100
+
+
+@numba.njit
+def _logs(x):
+    out = np.empty_like(x)
+    for i in range(x.shape[0]):
+        out[i] = K._log_ge1(x[i])
+    return out
+
+
+def test_branch_free_log_matches_libm():
+    """The projection's own log (ln(255 o), o in [1/255, 1], sizes the extents and gives log2 o)."""
+    x = np.concatenate([np.linspace(1.0, 255.0, 20001), np.geomspace(1.0, 1e6, 5001), [1.0, 2.0, np.sqrt(2.0)]])
+    got, want = _logs(x), np.log(x)
+    assert np.all(np.abs(got - want) <= 4e-16 * np.maximum(np.abs(want), 1.0))
+    assert got[-3] == 0.0
