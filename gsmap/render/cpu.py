@@ -121,7 +121,7 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
 
 class _Project(torch.autograd.Function):
     """(means [N,3], quats [N,4], scales [N,3], opacities [N], T_cam_world [4,4]) ->
-    (means2d [1,N,2], geom [N,5] = conic A B C, effective opacity, z); views of the rows
+    (means2d [N,2], geom [N,5] = conic A B C, effective opacity, z); views of the rows
     _project computed; the backward is the numba VJP."""
 
     @staticmethod
@@ -130,7 +130,7 @@ class _Project(torch.autograd.Function):
         ctx.save_for_backward(means, quats, scales, opac)
         ctx.fr = fr
         rows = torch.from_numpy(fr.rows)
-        return rows[:, K.P_MX:K.P_MY + 1].unsqueeze(0), rows[:, K.P_A:K.P_Z + 1]
+        return rows[:, K.P_MX:K.P_MY + 1], rows[:, K.P_A:K.P_Z + 1]
 
     @staticmethod
     def backward(ctx, v_means2d, v_geom):
@@ -159,7 +159,7 @@ class _Project(torch.autograd.Function):
 
 
 class _Composite(torch.autograd.Function):
-    """(means2d [N,2], geom [N,5], colours [N,3] or [n_vis,3], background [3] or None) ->
+    """(means2d [1,N,2] or [N,2], geom [N,5], colours [N,3] or [n_vis,3], background [3] or None) ->
     (rgb [H,W,3], depth [H,W], alpha [H,W]), with the binning of _bin fixed."""
 
     @staticmethod
@@ -167,6 +167,7 @@ class _Composite(torch.autograd.Function):
         ctx.set_materialize_grads(False)
         ctx.fr = fr
         ctx.ncol = colors.shape[0]
+        ctx.xy_shape = means2d.shape
         ctx.bg_grad = bg is not None and bg.requires_grad
         ctx.target = None if absgrad_target is None else weakref.ref(absgrad_target)
         return torch.from_numpy(fr.rgb), torch.from_numpy(fr.depth_img), torch.from_numpy(fr.alpha)
@@ -194,7 +195,7 @@ class _Composite(torch.autograd.Function):
         if ctx.bg_grad:  # rgb = acc + T bg
             g_bg = torch.from_numpy((v_rgb * fr.T[..., None]).sum((0, 1), dtype=np.float64).astype(np.float32))
         f = torch.from_numpy
-        return f(g_xy), f(g_geom), f(g_col), g_bg, None, None
+        return f(g_xy).view(ctx.xy_shape), f(g_geom), f(g_col), g_bg, None, None
 
 
 def rasterize_cpu(
@@ -239,9 +240,12 @@ def rasterize_cpu(
 
     rows_t = torch.from_numpy(fr.rows)  # read-only views below (the API's per-Gaussian outputs)
     if need_grad:
-        means2d_b, geom = _Project.apply(means, quats, scales, opac, Tcw, fr)
-        means2d = means2d_b[0]
-        rgb, depth_img, alpha = _Composite.apply(means2d, geom, col_t, bg_t, fr, means2d_b if absgrad else None)
+        means2d, geom = _Project.apply(means, quats, scales, opac, Tcw, fr)
+        # gsplat's [1,N,2] (DefaultStrategy reads its grad) is the view the compositing takes, so
+        # both it and Render.means2d (the trainer reads that one) get the gradient, through a
+        # view (a select would copy the gradient into a fresh zero tensor)
+        means2d_b = means2d.unsqueeze(0)
+        rgb, depth_img, alpha = _Composite.apply(means2d_b, geom, col_t, bg_t, fr, means2d_b if absgrad else None)
     else:
         means2d = rows_t[:, K.P_MX:K.P_MY + 1]
         means2d_b = means2d[None]
