@@ -71,44 +71,23 @@ E1, E2, E3, E4, E5, E6 = (np.float32(v) for v in (0.6931471824645996, 0.24022637
                                                   0.00961967371404171, 0.0013393083354458213, 0.00014990888303145766))
 
 
-@intrinsic
-def _bits_to_f32(typingctx, x):
-    """Reinterpret the bits of an int32 as a float32."""
-    if isinstance(x, types.Integer) and x.bitwidth == 32:
-        def codegen(context, builder, signature, args):
-            return builder.bitcast(args[0], llir.FloatType())
-        return types.float32(x), codegen
-    return None
+def _bitcast(name, src_class, width, dst_type, dst_ir):
+    """An intrinsic ``name(x)`` reinterpreting the bits of a ``width``-bit scalar of numba type
+    class ``src_class`` as ``dst_type`` (LLVM ``dst_ir``): the exponent tricks of exp2 and log."""
+    def typer(typingctx, x):
+        if isinstance(x, src_class) and x.bitwidth == width:
+            def codegen(context, builder, signature, args):
+                return builder.bitcast(args[0], dst_ir)
+            return dst_type(x), codegen
+        return None
+    typer.__name__ = typer.__qualname__ = name
+    return intrinsic(typer)
 
 
-@intrinsic
-def _f64_to_bits(typingctx, x):
-    """Reinterpret the bits of a float64 as an int64."""
-    if isinstance(x, types.Float) and x.bitwidth == 64:
-        def codegen(context, builder, signature, args):
-            return builder.bitcast(args[0], llir.IntType(64))
-        return types.int64(x), codegen
-    return None
-
-
-@intrinsic
-def _bits_to_f64(typingctx, x):
-    """Reinterpret the bits of an int64 as a float64."""
-    if isinstance(x, types.Integer) and x.bitwidth == 64:
-        def codegen(context, builder, signature, args):
-            return builder.bitcast(args[0], llir.DoubleType())
-        return types.float64(x), codegen
-    return None
-
-
-@intrinsic
-def _f32_to_bits(typingctx, x):
-    """Reinterpret the bits of a float32 as an int32."""
-    if isinstance(x, types.Float) and x.bitwidth == 32:
-        def codegen(context, builder, signature, args):
-            return builder.bitcast(args[0], llir.IntType(32))
-        return types.int32(x), codegen
-    return None
+_bits_to_f32 = _bitcast("_bits_to_f32", types.Integer, 32, types.float32, llir.FloatType())
+_f32_to_bits = _bitcast("_f32_to_bits", types.Float, 32, types.int32, llir.IntType(32))
+_bits_to_f64 = _bitcast("_bits_to_f64", types.Integer, 64, types.float64, llir.DoubleType())
+_f64_to_bits = _bitcast("_f64_to_bits", types.Float, 64, types.int64, llir.IntType(64))
 
 
 def _prefetch_codegen(write):
