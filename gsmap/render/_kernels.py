@@ -870,8 +870,6 @@ def raster_fwd(tlist, wstart, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out
 # counting).
 NPF = 8  # forward planes: T, last, acc r g b z, pixel x, pixel y
 F_T, F_L, F_R, F_G, F_B, F_Z, F_PX, F_PY = [np.uint64(256 * i) for i in range(8)]
-U16 = np.uint64(16)
-U0 = np.uint64(0)
 
 
 @njit(inline="always")

@@ -11,9 +11,9 @@ Pipeline of one call (numba kernels, no torch math on the hot path):
      for the backward the final transmittance, the last composited Gaussian per pixel
      and which tile halves each intersection composited in;
   4. with gradients, two autograd nodes wrap the values computed above:
-     _Project (means, quats, scales, opacities, T_cam_world) -> (means2d [1,N,2],
+     _Project (means, quats, scales, opacities, T_cam_world) -> (means2d [N,2],
      geom [N,5]: conic, effective opacity and z per Gaussian) and _Composite
-     (means2d, geom, colours, background) -> (rgb, depth, alpha).  Their backwards are
+     (means2d as gsplat's [1,N,2] view, geom, colours, background) -> (rgb, depth, alpha).  Their backwards are
      raster_bwd (back to front per tile) and project_bwd (the VJP of step 1); both write
      straight into [N,...] gradient arrays, so no gather/scatter runs in torch.
 SH colours are evaluated in torch (autograd) on the visible Gaussians only.
@@ -163,13 +163,13 @@ class _Composite(torch.autograd.Function):
     (rgb [H,W,3], depth [H,W], alpha [H,W]), with the binning of _bin fixed."""
 
     @staticmethod
-    def forward(ctx, means2d, geom, colors, bg, fr: _Frame, absgrad_target):
+    def forward(ctx, means2d, geom, colors, bg, fr: _Frame, absgrad: bool):
         ctx.set_materialize_grads(False)
         ctx.fr = fr
         ctx.ncol = colors.shape[0]
         ctx.xy_shape = means2d.shape
         ctx.bg_grad = bg is not None and bg.requires_grad
-        ctx.target = None if absgrad_target is None else weakref.ref(absgrad_target)
+        ctx.target = weakref.ref(means2d) if absgrad else None  # gets .absgrad in the backward
         return torch.from_numpy(fr.rgb), torch.from_numpy(fr.depth_img), torch.from_numpy(fr.alpha)
 
     @staticmethod
@@ -245,7 +245,7 @@ def rasterize_cpu(
         # both it and Render.means2d (the trainer reads that one) get the gradient, through a
         # view (a select would copy the gradient into a fresh zero tensor)
         means2d_b = means2d.unsqueeze(0)
-        rgb, depth_img, alpha = _Composite.apply(means2d_b, geom, col_t, bg_t, fr, means2d_b if absgrad else None)
+        rgb, depth_img, alpha = _Composite.apply(means2d_b, geom, col_t, bg_t, fr, absgrad)
     else:
         means2d = rows_t[:, K.P_MX:K.P_MY + 1]
         means2d_b = means2d[None]

@@ -171,7 +171,7 @@ def test_compositing_kernel_exact_inputs():
     assert torch.equal(torch.sort(perm).values, torch.arange(xy.shape[0]))  # every visible one, once
     geom = torch.cat([conic, op[:, None], z[:, None]], -1)
     xy_l, geom_l, rgb_l = (t.clone().requires_grad_() for t in (xy, geom, rgb))
-    out = C._Composite.apply(xy_l, geom_l, rgb_l, None, fr, xy_l)
+    out = C._Composite.apply(xy_l, geom_l, rgb_l, None, fr, True)  # True: absgrad
     ref_l = [t.clone().requires_grad_() for t in (xy, conic, op, rgb, z)]
     feat_r = torch.cat([ref_l[3], ref_l[4][:, None]], -1)
     img_r, alpha_r = composite_reference(ref_l[0], ref_l[1], feat_r, ref_l[2], z, radii, cam.width, cam.height)
