@@ -20,17 +20,20 @@ Layout conventions
   per-Gaussian sums at the Gaussian's position in vis (n rows, not N, summed in memory
   order).
 * Tiles are 16x16 pixels, id = ty * ntx + tx; ``tile_start`` [ntiles+1] offsets into
-  ``ids`` (Gaussian indices, in depth order inside each tile) and ``slots`` (their
-  positions in vis).
+  ``ids`` (Gaussian indices, in depth order inside each tile), ``slots`` (their
+  positions in vis) and ``spans`` (per 8-column half of the tile, the rows to visit).
 * Pixel centres are at integer coordinates (K convention); gsplat's are at +0.5, so
-  the tile-box arithmetic below adds 0.5 to reproduce gsplat's tile sets exactly.
+  the tile-box arithmetic below adds 0.5 to reproduce gsplat's tile boxes exactly.
 
-Pixel boxes: a Gaussian's alpha is >= 1/255 only inside the ellipse
+Pixel boxes and strips: a Gaussian's alpha is >= 1/255 only inside the ellipse
 A dx^2 + 2B dx dy + C dy^2 <= 2 ln(255 o), which lies inside its (opacity-aware, at most
-3.33 sigma) box, hence inside its tiles.  So the kernels only visit the tile rows and
-8-pixel half rows that the ellipse's (slightly enlarged) bounding box touches; every
-other pixel of the tile would have been skipped by the 1/255 test anyway.  The
-per-pixel tests are the exact ones, so the result is gsplat's.
+3.33 sigma) box, hence inside its tiles.  The binning goes further: in each 8-column
+strip of the image it finds the rows where the (slightly enlarged) ellipse meets the
+strip, lists the Gaussian only in tiles where it meets some strip, and gives each
+intersection the rows of its two halves; the compositing visits only those half rows
+(a sixth fewer intersections and pixel visits than the tile boxes on a driving scene).
+Every skipped pixel would have failed the 1/255 test: the per-pixel tests are the exact
+ones, so the result is gsplat's.
 """
 
 from __future__ import annotations
@@ -679,10 +682,11 @@ def radix_argsort_u32(keys):
 
 @njit(inline="always")
 def _tile_rect(mx, my, rx, ry, ntx, nty):
-    """Tile box (x0, x1, y0, y1), [x0,x1) x [y0,y1), of a Gaussian at (mx, my) (float32, as
-    the compositing reads them) with pixel radii (rx, ry), as gsplat's isect_tiles (its
-    pixel centres are ours + 0.5); empty when culled.  Branch-free float arithmetic (the
-    division by the tile size is exact), so that the loop over Gaussians vectorises."""
+    """Tile box (x0, x1, y0, y1), [x0,x1) x [y0,y1), as float32 integers, of a Gaussian at
+    (mx, my) (float32, as the compositing reads them) with pixel radii (rx, ry), as
+    gsplat's isect_tiles (its pixel centres are ours + 0.5); empty when culled.  Branch-free
+    float arithmetic (the division by the tile size is exact), so that the loop over
+    Gaussians vectorises."""
     inv = np.float32(1.0 / TS)
     gx = (mx + HALF) * inv
     gy = (my + HALF) * inv
@@ -694,12 +698,118 @@ def _tile_rect(mx, my, rx, ry, ntx, nty):
     y0 = min(max(ZERO, np.floor(gy - try_)), fy)
     y1 = min(max(ZERO, np.ceil(gy + try_)), fy)
     ok = (rx > 0) & (ry > 0)
-    return (np.int32(x0) if ok else 0, np.int32(x1) if ok else 0,
-            np.int32(y0) if ok else 0, np.int32(y1) if ok else 0)
+    return (x0 if ok else ZERO), (x1 if ok else ZERO), (y0 if ok else ZERO), (y1 if ok else ZERO)
+
+
+STRIP_SCALE = np.float32(1.001)  # the strips' margin in log2 units, as the pixel box's
+STRIP_PAD = np.float32(0.04)
+STRIP_BIG = np.float32(1e30)
+
+
+@njit(inline="always")
+def _strip_params(A2, B2, C2, lo):
+    """The ellipse where log2(alpha) >= log2(1/255), slightly enlarged as the pixel box,
+    from a row's exponent coefficients: with dx = mx - px, dy = my - py, its dy range over
+    the column dx is s dx -+ sqrt(P - Q dx^2), highest at dx = ut and lowest at -ut.
+    Returns (s, P, Q, ut); a degenerate or indefinite conic gets P huge, Q = 0 (every row
+    of the box).  Branch-free (the loop over Gaussians vectorises)."""
+    a = -A2
+    b = -B2
+    c = -C2
+    L = (lo - LOG2_ALPHA_THR) * STRIP_SCALE + STRIP_PAD
+    det4 = np.float32(4.0) * a * c - b * b
+    ok = (a > ZERO) & (c > ZERO) & (det4 > ZERO) & (L > ZERO)
+    ic = ONE / c
+    s = -HALF * b * ic
+    P = L * ic
+    Q = det4 * np.float32(0.25) * ic * ic
+    ut = -HALF * b * np.sqrt(np.float32(4.0) * a * L / det4) / a  # the top point's dx
+    return (s if ok else ZERO), (P if ok else STRIP_BIG), (Q if ok else ZERO), (ut if ok else ZERO)
+
+
+@njit(inline="always")
+def _strip_rows(s, P, Q, ut, mx, my, ca, cb, r0, r1):
+    """Rows [lo, hi] within [r0, r1] where the ellipse of _strip_params meets the pixel
+    columns [ca, cb] (lo > hi: none), all float32 holding integers: every pixel of the strip
+    with alpha >= 1/255 lies in them.  Over the strip the ellipse's top is at the top
+    point's dx clamped into the strip (its upper boundary is concave in dx), its bottom
+    likewise."""
+    ua = mx - cb
+    ub = mx - ca
+    uc = min(max(ut, ua), ub)
+    ud = min(max(-ut, ua), ub)
+    wmax = s * uc + np.sqrt(max(ZERO, P - Q * uc * uc))
+    wmin = s * ud - np.sqrt(max(ZERO, P - Q * ud * ud))
+    lo = np.ceil(min(max(my - wmax, _F_LO), _F_HI))
+    hi = np.floor(min(max(my - wmin, _F_LO), _F_HI))
+    return max(r0, lo), min(r1, hi)
+
+
+SPAN_NONE = np.uint16(0x0F0F)  # an intersection's half-row spans when both halves are empty
+
+
+@njit(inline="always")
+def _unpack_half(sp, hh):
+    """First and last tile row of half hh from an intersection's spans (first > last: none)."""
+    v = np.int64(sp) >> (8 * hh)
+    return v & 15, (v >> 4) & 15
+
+
+@njit(inline="always")
+def _pixel_box(rows, i, W, H):
+    """Pixel columns [c0, c1] and rows [r0, r1] of row i's ellipse box, clamped to the image."""
+    c0, c1 = _unpack_span(rows[i, P_BX])
+    r0, r1 = _unpack_span(rows[i, P_BY])
+    return max(c0, 0), min(c1, W - 1), max(r0, 0), min(r1, H - 1)
+
+
+@njit(inline="always")
+def _strip_in(s, P, Q, ut, mx, my, c0, c1, r0, r1, x):
+    """_strip_rows (all float32: vectorises) over the box columns [c0, c1] inside the strip
+    of columns [x, x + 7]; hi = -1 when the box misses the strip."""
+    ca = max(c0, x)
+    cb = min(c1, x + np.float32(7.0))
+    lo, hi = _strip_rows(s, P, Q, ut, mx, my, ca, cb, r0, r1)
+    return lo, (hi if ca <= cb else -ONE)
+
+
+@njit(inline="always")
+def _strip_of(rows, i, c0, c1, r0, r1, m):
+    """Rows (lo, hi) (float32) of row i's ellipse in the image's m-th 8-column strip, given
+    its box [c0, c1] x [r0, r1] clamped to the image (_pixel_box); hi < lo: none."""
+    sc, P, Q, ut = _strip_params(rows[i, P_A2], rows[i, P_B2], rows[i, P_C2], rows[i, P_LO])
+    return _strip_in(sc, P, Q, ut, rows[i, P_MX], rows[i, P_MY], np.float32(c0), np.float32(c1), np.float32(r0),
+                     np.float32(r1), np.float32(8 * m))
+
+
+NREC = 8  # a Gaussian's binning record: tile box x0 x1 y0 y1, the spans of its first 2x2 tiles
+NBF = 12  # float planes of the record pass: mx my a2 b2 c2 lo, pixel box c0 c1 r0 r1, radii
+
+
+@njit(inline="always")
+def _pl(c):
+    """Offset of plane c in a block's scratch of BV lanes per plane."""
+    return np.uint64(c * BV)
+
+
+@njit(inline="always")
+def _half_span(lo, hi, t0):
+    """Rows [lo, hi] clamped to the tile rows from t0 as a byte value, first row + 16 last
+    row (tile-relative), 15 (first 15 > last 0) when none; float32 arithmetic (vectorises)."""
+    a = max(lo, t0) - t0
+    b = min(hi, t0 + np.float32(TS - 1)) - t0
+    return (a + np.float32(16.0) * b) if a <= b else np.float32(15.0)
+
+
+@njit(inline="always")
+def _tile_spans(lo0, hi0, lo1, hi1, t0):
+    """An intersection's spans (as a float32 integer) in the tile rows from t0, given the
+    rows of the ellipse in the tile column's two strips."""
+    return _half_span(lo0, hi0, t0) + np.float32(256.0) * _half_span(lo1, hi1, t0)
 
 
 @njit(parallel=True, **_OPTS)
-def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty, nchunks):
+def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx, nty, nchunks):
     """Scatter the visible Gaussians into per-tile lists, stable in depth order, in parallel.
 
     vis [n] indices of the visible Gaussians, order [n] their depth argsort (positions in
@@ -707,9 +817,16 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty,
     written into the colour columns of rows [N,PK] (else the rows hold them already).  The
     compositing reads the rows where the projection wrote them: no copy into depth order.
 
+    A Gaussian enters a tile of its tile box (gsplat's, from the radii, less the tiles its
+    pixel box misses) only when its ellipse where alpha >= 1/255 meets the tile; in each
+    8-column half of the tile the intersection records the rows the ellipse meets there
+    (_strip_rows), so the compositing visits no tile and no half row where every pixel
+    would fail the 1/255 test.
+
     Returns tile_start [ntiles+1] (int64), isect_ids [M] (int32 Gaussian indices, in depth
     order inside each tile), isect_slots [M] (int32, their positions in vis: where the
-    backward accumulates) and perm [n] (depth rank -> Gaussian index)."""
+    backward accumulates), isect_spans [M] (uint16: per half, first | last tile row << 4,
+    half 1 in the high byte; _unpack_half) and perm [n] (depth rank -> Gaussian index)."""
     n = order.shape[0]
     ntiles = ntx * nty
     perm = np.empty(n, np.int64)
@@ -724,29 +841,94 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty,
         k = order[j]
         perm[j] = vis[k]
         rank[k] = j
-    rect = np.empty((n, 4), np.int32)
-    for k in prange(n):  # rows read in memory order (vectorised), ...
-        i = vis[k]
-        x0, x1, y0, y1 = _tile_rect(rows[i, P_MX], rows[i, P_MY], radii[i, 0], radii[i, 1], ntx, nty)
-        rect[k, 0] = x0
-        rect[k, 1] = x1
-        rect[k, 2] = y0
-        rect[k, 3] = y1
-    rs = np.empty((n, 4), np.int32)  # ... the boxes then stored in depth order
-    for k in prange(n):
-        j = rank[k]
-        for c in range(4):
-            rs[j, c] = rect[k, c]
+    # each Gaussian's record, stored at its depth rank: rows read in memory order in blocks of
+    # BV; its tile box and the spans of its first 2x2 tiles computed branch-free over a block
+    rec = np.empty((n, NREC), np.uint16)
+    fW1, fH1 = np.float32(W - 1), np.float32(H - 1)
+    inv = np.float32(1.0 / TS)
+    for blk in prange((n + BV - 1) // BV):
+        # one flat scratch for the inputs and outputs of a block, unsigned offsets: LLVM sees
+        # the planes are disjoint (no runtime alias checks that keep the loop scalar)
+        sb = np.empty((NBF + NREC) * BV, np.float32)
+        k0 = blk * BV
+        nb = min(BV, n - k0)
+        for j in range(nb):
+            i = vis[k0 + j]
+            c0, c1 = _unpack_span(rows[i, P_BX])
+            r0, r1 = _unpack_span(rows[i, P_BY])
+            u = np.uint64(j)
+            sb[_pl(0) + u] = rows[i, P_MX]
+            sb[_pl(1) + u] = rows[i, P_MY]
+            sb[_pl(2) + u] = rows[i, P_A2]
+            sb[_pl(3) + u] = rows[i, P_B2]
+            sb[_pl(4) + u] = rows[i, P_C2]
+            sb[_pl(5) + u] = rows[i, P_LO]
+            sb[_pl(6) + u] = np.float32(c0)
+            sb[_pl(7) + u] = np.float32(c1)
+            sb[_pl(8) + u] = np.float32(r0)
+            sb[_pl(9) + u] = np.float32(r1)
+            sb[_pl(10) + u] = np.float32(radii[i, 0])
+            sb[_pl(11) + u] = np.float32(radii[i, 1])
+        for j in range(nb):  # vectorised
+            u = np.uint64(j)
+            mx = sb[_pl(0) + u]
+            my = sb[_pl(1) + u]
+            c0 = max(sb[_pl(6) + u], ZERO)
+            c1 = min(sb[_pl(7) + u], fW1)
+            r0 = max(sb[_pl(8) + u], ZERO)
+            r1 = min(sb[_pl(9) + u], fH1)
+            x0, x1, y0, y1 = _tile_rect(mx, my, sb[_pl(10) + u], sb[_pl(11) + u], ntx, nty)
+            x0 = max(x0, np.floor(c0 * inv))  # less the tiles the pixel box misses
+            x1 = min(x1, np.floor(c1 * inv) + ONE)
+            y0 = max(y0, np.floor(r0 * inv))
+            y1 = min(y1, np.floor(r1 * inv) + ONE)
+            empty = (c1 < c0) | (r1 < r0) | (x1 <= x0) | (y1 <= y0)
+            sb[_pl(NBF + 0) + u] = x0
+            sb[_pl(NBF + 1) + u] = x0 if empty else x1
+            sb[_pl(NBF + 2) + u] = y0
+            sb[_pl(NBF + 3) + u] = y1
+            sc, P, Q, ut = _strip_params(sb[_pl(2) + u], sb[_pl(3) + u], sb[_pl(4) + u], sb[_pl(5) + u])
+            for cx in range(2):
+                xs = (x0 + np.float32(cx)) * np.float32(TS)
+                lo0, hi0 = _strip_in(sc, P, Q, ut, mx, my, c0, c1, r0, r1, xs)
+                lo1, hi1 = _strip_in(sc, P, Q, ut, mx, my, c0, c1, r0, r1, xs + np.float32(8.0))
+                for ry in range(2):
+                    sb[_pl(NBF + 4 + 2 * cx + ry) + u] = _tile_spans(lo0, hi0, lo1, hi1,
+                                                                      (y0 + np.float32(ry)) * np.float32(TS))
+        for j in range(nb):
+            jr = rank[k0 + j]
+            for c in range(NREC):
+                rec[jr, c] = np.uint16(sb[_pl(NBF + c) + np.uint64(j)])
+    # Gaussians with more than 2x2 tiles (few, but a third of the candidates at 300k full
+    # resolution): their spans found once, by the counting pass, in a scratch per chunk
+    fbase = np.zeros(nchunks + 1, np.int64)
+    for c in prange(nchunks):
+        m = 0
+        for j in range(c * n // nchunks, (c + 1) * n // nchunks):
+            nx = np.int64(rec[j, 1]) - rec[j, 0]
+            ny = np.int64(rec[j, 3]) - rec[j, 2]
+            m += nx * ny if (nx > 2) | (ny > 2) else 0
+        fbase[c + 1] = m
+    for c in range(nchunks):
+        fbase[c + 1] += fbase[c]
+    far = np.empty(fbase[nchunks], np.uint16)
     cnt = np.zeros((nchunks, ntiles), np.int64)
     for c in prange(nchunks):
-        lo = c * n // nchunks
-        hi = (c + 1) * n // nchunks
-        for j in range(lo, hi):
-            x0, x1, y0, y1 = rs[j, 0], rs[j, 1], rs[j, 2], rs[j, 3]
-            for ty in range(y0, y1):
-                base = ty * ntx
+        q = fbase[c]
+        for j in range(c * n // nchunks, (c + 1) * n // nchunks):
+            x0, x1, y0, y1 = np.int64(rec[j, 0]), np.int64(rec[j, 1]), np.int64(rec[j, 2]), np.int64(rec[j, 3])
+            if (x1 - x0 > 2) | (y1 - y0 > 2):
+                q = _far_spans(rows, perm[j], x0, x1, y0, y1, W, H, far, q)
+                q0 = q - (x1 - x0) * (y1 - y0)
                 for tx in range(x0, x1):
-                    cnt[c, base + tx] += 1
+                    for ty in range(y0, y1):
+                        cnt[c, ty * ntx + tx] += np.int64(far[q0] != SPAN_NONE)
+                        q0 += 1
+                continue
+            for tx in range(x0, x1):
+                for ty in range(y0, y1):
+                    sp = rec[j, 4 + 2 * (tx - x0) + (ty - y0)]
+                    cnt[c, ty * ntx + tx] += np.int64(sp != SPAN_NONE)  # branch-free: unpredictable
     tile_start = np.empty(ntiles + 1, np.int64)
     acc = 0
     for t in range(ntiles):
@@ -758,40 +940,47 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, ntx, nty,
     tile_start[ntiles] = acc
     ids = np.empty(acc, np.int32)
     slots = np.empty(acc, np.int32)
+    spans = np.empty(acc, np.uint16)
     for c in prange(nchunks):
-        lo = c * n // nchunks
-        hi = (c + 1) * n // nchunks
-        for j in range(lo, hi):
+        q = fbase[c]
+        for j in range(c * n // nchunks, (c + 1) * n // nchunks):
             i = perm[j]
             kk = order[j]
-            x0, x1, y0, y1 = rs[j, 0], rs[j, 1], rs[j, 2], rs[j, 3]
-            for ty in range(y0, y1):
-                base = ty * ntx
-                for tx in range(x0, x1):
-                    p = cnt[c, base + tx]
-                    ids[p] = i
-                    slots[p] = kk
-                    cnt[c, base + tx] = p + 1
-    return tile_start, ids, slots, perm
+            x0, x1, y0, y1 = np.int64(rec[j, 0]), np.int64(rec[j, 1]), np.int64(rec[j, 2]), np.int64(rec[j, 3])
+            isfar = (x1 - x0 > 2) | (y1 - y0 > 2)
+            for tx in range(x0, x1):
+                for ty in range(y0, y1):
+                    if isfar:
+                        sp = far[q]
+                        q += 1
+                    else:
+                        sp = rec[j, 4 + 2 * (tx - x0) + (ty - y0)]
+                    if sp != SPAN_NONE:
+                        t = ty * ntx + tx
+                        p = cnt[c, t]
+                        ids[p] = i
+                        slots[p] = kk
+                        spans[p] = sp
+                        cnt[c, t] = p + 1
+    return tile_start, ids, slots, spans, perm
+
+
+@njit(nogil=True, error_model="numpy", cache=True)
+def _far_spans(rows, i, x0, x1, y0, y1, W, H, out, q):
+    """The spans of Gaussian i in each tile of its tile box [x0,x1) x [y0,y1) (column-major)
+    into out[q:], from its row; returns the next q.  Not inlined: the binning loops rarely
+    need it and stay lean."""
+    c0, c1, r0, r1 = _pixel_box(rows, i, W, H)
+    for tx in range(x0, x1):
+        lo0, hi0 = _strip_of(rows, i, c0, c1, r0, r1, 2 * tx)
+        lo1, hi1 = _strip_of(rows, i, c0, c1, r0, r1, 2 * tx + 1)
+        for ty in range(y0, y1):
+            out[q] = np.uint16(_tile_spans(lo0, hi0, lo1, hi1, np.float32(TS * ty)))
+            q += 1
+    return q
 
 
 # --------------------------------------------------------------------------- compositing
-
-
-@njit(inline="always")
-def _box(bx, by, x0, x1, y0, y1):
-    """Rows [r0, r1] and lane range [h0, h1) (whole 8-lane halves) of the tile covered by
-    the ellipse's bounding box (the packed spans bx, by of its row); r0 > r1 or h0 >= h1
-    when empty."""
-    c0, c1 = _unpack_span(bx)
-    r0, r1 = _unpack_span(by)
-    r0 = max(y0, r0)
-    r1 = min(y1 - 1, r1)
-    c0 = max(x0, c0)
-    c1 = min(x1 - 1, c1)
-    if c1 < c0:
-        return 1, 0, 16, 0
-    return r0, r1, (0 if c0 < x0 + 8 else 8), (8 if c1 < x0 + 8 else 16)
 
 
 @njit(**_OPTS)
@@ -839,8 +1028,8 @@ def visible_depth_keys(radii, rows):
 
 
 @njit(parallel=True, **_OPTS)
-def raster_fwd(tlist, wstart, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz,
-               out_last, out_flags, tile_evals):
+def raster_fwd(tlist, wstart, tile_start, ids, spans, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T,
+               out_accz, out_last, out_flags, tile_evals):
     """Front-to-back compositing of rgb + z per 16x16 tile, tiles dealt to the workers by
     the schedule (tlist, wstart).
 
@@ -856,8 +1045,8 @@ def raster_fwd(tlist, wstart, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out
         alive = np.empty(2 * TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
-            tile_evals[t] = _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T,
-                                      out_accz, out_last, out_flags, st, alive)
+            tile_evals[t] = _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha,
+                                      out_T, out_accz, out_last, out_flags, st, alive)
 
 
 # Scratch of one tile: flat float32 planes of 256 lanes.  Inside a plane the pixels are
@@ -879,12 +1068,12 @@ def _pix(r, l):
 
 
 @njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
-def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last,
+def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last,
               out_flags, st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
     Gaussian relative to the tile start (exact in float32).  Each Gaussian is applied to
-    the pixels of its box's rows in the 8-column halves the box touches, less the half
+    the half rows its intersection's spans give (those its ellipse meets), less the half
     rows at either end where every pixel has finished (``alive`` [32] counts the
     compositing pixels of each half row); the per-pixel tests are the exact ones."""
     ty = t // ntx
@@ -935,13 +1124,10 @@ def _tile_fwd(t, tile_start, ids, rows, W, H, ntx, bg, out_rgb, out_depth, out_a
         cg = rows[gi, P_G]
         cb = rows[gi, P_BL]
         kf = np.float32(k - k0)
-        r0, r1, h0, h1 = _box(rows[gi, P_BX], rows[gi, P_BY], x0, x1, y0, y1)
-        if r1 < r0:
-            continue
+        sp = spans[k]
         flags = 0
-        for hh in range(h0 >> 3, h1 >> 3):
-            ra0 = r0 - y0
-            ra1 = r1 - y0
+        for hh in range(2):
+            ra0, ra1 = _unpack_half(sp, hh)  # the rows where the ellipse meets the half, less the finished ones
             while ra0 <= ra1 and alive[16 * hh + ra0] == 0:
                 ra0 += 1
             while ra1 >= ra0 and alive[16 * hh + ra1] == 0:
@@ -1034,8 +1220,8 @@ def _zero_raster_grads(g_xy, g_abs, g_geom, g_col, col_rows, a, b):
 
 
 @njit(parallel=True, **_OPTS)
-def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
-               v_depth, v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
+def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags,
+               v_rgb, v_depth, v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
     """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]).
 
     For each visible Gaussian i = vis[k] it writes row i of g_xy [N,2] = dL/dmeans2d,
@@ -1051,8 +1237,8 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, rows, W, H, ntx, bg, out_T
         st = np.empty(NPB * TS * TS, np.float32)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags,
-                      v_rgb, v_depth, v_alpha, g_abs, st, buf, w, rowlast)
+            _tile_bwd(tlist[j], tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_accz, out_last,
+                      out_flags, v_rgb, v_depth, v_alpha, g_abs, st, buf, w, rowlast)
     N = g_xy.shape[0]
     for k in prange(n):  # buf rows and output rows both in memory order
         ga, gb = _gap(vis, k, N)
@@ -1085,8 +1271,8 @@ NPB = 11  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
-def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb, v_depth,
-              v_alpha, g_abs, st, buf, w, rowlast):
+def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
+              v_depth, v_alpha, g_abs, st, buf, w, rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
     in front of each Gaussian is recovered by division, S accumulates the colour behind
     it.  The per-Gaussian sums over pixels are reassociated (vector reductions, one per
@@ -1182,14 +1368,13 @@ def _tile_bwd(t, tile_start, ids, slots, rows, W, H, ntx, bg, out_T, out_accz, o
         gz = ZERO
         amx = ZERO
         amy = ZERO
-        r0, r1, h0, h1 = _box(rows[gi, P_BX], rows[gi, P_BY], x0, x1, y0, y1)
+        sp = spans[k]
         hit = False
-        for hh in range(h0 >> 3, h1 >> 3):
+        for hh in range(2):
             if (flags >> hh) & 1 == 0:
                 continue
-            # trim the half rows where every pixel stopped before this Gaussian
-            ra0 = r0 - y0
-            ra1 = r1 - y0
+            # the forward's rows, less the half rows where every pixel stopped before this Gaussian
+            ra0, ra1 = _unpack_half(sp, hh)
             while ra0 <= ra1 and kf > rowlast[16 * hh + ra0]:
                 ra0 += 1
             while ra1 >= ra0 and kf > rowlast[16 * hh + ra1]:

@@ -3,8 +3,9 @@
 Pipeline of one call (numba kernels, no torch math on the hot path):
   1. project_nograd: EWA projection of all N Gaussians (float64 inside): means2d, conics,
      effective opacities, depths, radii (0 = culled);
-  2. binning: one radix argsort of the visible depths, their tile boxes stored in depth
-     order, one parallel stable scatter of Gaussian indices into per-tile lists (the
+  2. binning: one radix argsort of the visible depths, their tile boxes and, per 8-column
+     strip, the rows their ellipses meet, one parallel stable scatter of Gaussian indices
+     into per-tile lists of the tiles they reach, each with the half rows to visit (the
      compositing reads the projection's 64-byte rows in place), a balanced static tile
      schedule;
   3. raster_fwd: rgb + z compositing per tile, writing rgb, expected depth and alpha, and
@@ -48,8 +49,8 @@ class _Frame:
     autograd nodes that keep it form no reference cycle."""
 
     __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm", "tile_start", "ids",
-                 "slots", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha", "T", "accz",
-                 "last", "flags", "n_evals", "sched_bwd", "wstart_bwd")
+                 "slots", "spans", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha", "T",
+                 "accz", "last", "flags", "n_evals", "sched_bwd", "wstart_bwd")
 
     @property
     def n_isect(self) -> int:
@@ -95,8 +96,8 @@ def _bin(fr: _Frame, colors: np.ndarray, colors_per_visible: bool) -> None:
     into the rows' colour columns; otherwise the rows hold the colours already)."""
     nw = max(1, numba.get_num_threads())
     fr.colors_per_visible = colors_per_visible
-    fr.tile_start, fr.ids, fr.slots, fr.perm = K.bin_gaussians(
-        fr.vis, fr.order, fr.rows, fr.radii, colors, colors_per_visible, fr.ntx, fr.nty, nw * 4)
+    fr.tile_start, fr.ids, fr.slots, fr.spans, fr.perm = K.bin_gaussians(
+        fr.vis, fr.order, fr.rows, fr.radii, colors, colors_per_visible, fr.W, fr.H, fr.ntx, fr.nty, nw * 4)
     fr.sched, fr.wstart = K.make_schedule(np.diff(fr.tile_start), nw)
 
 
@@ -112,7 +113,7 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
     fr.last = np.empty((H, W), np.int32)
     fr.flags = np.zeros(fr.ids.shape[0], np.uint8)
     evals = np.zeros(fr.ntx * fr.nty, np.int64)
-    K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.rows, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
+    K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.spans, fr.rows, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
                  fr.alpha, fr.T, fr.accz, fr.last, fr.flags, evals)
     fr.n_evals = int(evals.sum())
     # the backward's cost per tile follows the pairs the forward visited, not the list lengths
@@ -185,7 +186,7 @@ class _Composite(torch.autograd.Function):
         g_geom = new((N, 5), np.float32)
         g_col = new((ctx.ncol, 3), np.float32)
         if n:
-            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.slots, fr.rows, W, H, fr.ntx,
+            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.slots, fr.spans, fr.rows, W, H, fr.ntx,
                          fr.bg, fr.T, fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis,
                          fr.colors_per_visible, g_xy, g_abs, g_geom, g_col)
         target = None if ctx.target is None else ctx.target()

@@ -1,4 +1,4 @@
-"""The cpu backend's kernel helpers: tile schedule, visible-set keys, pixel boxes, the own log."""
+"""The cpu backend's kernel helpers: tile schedule, visible-set keys, pixel spans, binning, the own log."""
 
 import numba
 import numpy as np
@@ -51,43 +51,66 @@ def test_packed_pixel_spans_round_trip():
         assert _span_round_trip(lo, hi) == (lo, hi)
 
 
-def test_tile_box_is_the_ellipse_box_clamped_to_the_tile():
-    """_box reads the pixel spans the projection stored in a row: in every tile they must
-    give the box of the float32 extents sqrt(q cov) around the float32 mean, clamped."""
-    rng = np.random.default_rng(3)
-    n = 400
-    xy = np.c_[rng.uniform(-40, 200, n), rng.uniform(-40, 120, n)].astype(np.float32)
-    a, c = rng.uniform(0.01, 2.0, n), rng.uniform(0.01, 2.0, n)
-    b = rng.uniform(-0.9, 0.9, n) * np.sqrt(a * c)
-    conic = np.c_[a, b, c].astype(np.float32)
-    op = rng.uniform(0.0, 1.0, n).astype(np.float32)
+def _scene_rows(n, W, H, seed):
+    """Rows of random projected Gaussians: round, thin and rotated, large (more than 2x2
+    tiles), faint, partly or wholly off the image."""
+    rng = np.random.default_rng(seed)
+    xy = np.c_[rng.uniform(-40, W + 40, n), rng.uniform(-40, H + 40, n)].astype(np.float32)
+    sx = np.exp(rng.uniform(np.log(0.4), np.log(40.0), n))
+    sy = sx * np.exp(rng.uniform(np.log(0.03), 0.0, n))  # anisotropy up to 33:1
+    th = rng.uniform(0, np.pi, n)
+    c, s_ = np.cos(th), np.sin(th)
+    cov = np.stack([[c * c * sx**2 + s_ * s_ * sy**2, c * s_ * (sx**2 - sy**2)],
+                    [c * s_ * (sx**2 - sy**2), s_ * s_ * sx**2 + c * c * sy**2]])
+    det = cov[0, 0] * cov[1, 1] - cov[0, 1] ** 2
+    conic = np.c_[cov[1, 1] / det, -cov[0, 1] / det, cov[0, 0] / det].astype(np.float32)
+    op = rng.uniform(0.002, 1.0, n).astype(np.float32)
     rows = np.empty((n, K.PK), np.float32)
-    K.rows_from_projection(xy, conic, op, np.ones(n, np.float32), rows)
-    A, B, C = conic.T
-    detc = A * C - B * B
-    q = np.where(op >= K.ALPHA_THR, np.float32(2.0 * np.log(255.0 * op.astype(np.float64))) * np.float32(1.001)
-                 + np.float32(0.05), np.float32(0.0)).astype(np.float32)
-    ex, ey = np.sqrt(q * C / detc).astype(np.float32), np.sqrt(q * A / detc).astype(np.float32)
+    K.rows_from_projection(xy, conic, op, rng.uniform(1, 80, n).astype(np.float32), rows)
+    return rows
+
+
+def test_binning_lists_every_tile_and_half_row_an_ellipse_reaches():
+    """Each intersection carries, per 8-column half of its tile, the rows the compositing
+    visits: every pixel where the Gaussian's alpha >= 1/255 must lie in them, every tile
+    holding such a pixel must list the Gaussian, in depth order, and no intersection may
+    be empty.  The scene has Gaussians of more than 2x2 tiles (found by another path)."""
     W, H = 160, 96
-    checked = 0
+    ntx, nty = W // 16, H // 16
+    rows = _scene_rows(400, W, H, seed=5)
+    n = rows.shape[0]
+    radii = np.full((n, 2), 10000, np.int32)  # tile boxes from the pixel boxes alone
+    vis, keys = K.visible_depth_keys(radii, rows)
+    order = K.radix_argsort_u32(keys)
+    tile_start, ids, slots, spans, perm = K.bin_gaussians(vis, order, rows, radii, np.zeros((0, 3), np.float32),
+                                                          False, W, H, ntx, nty, 4)
+    np.testing.assert_array_equal(vis[slots], ids)
+    rank = np.empty(n, np.int64)
+    rank[perm] = np.arange(n)
+    lists = {}
+    for t in range(ntx * nty):
+        seg = slice(tile_start[t], tile_start[t + 1])
+        assert np.all(np.diff(rank[ids[seg]]) > 0)  # depth order, each Gaussian once
+        for i, sp in zip(ids[seg], spans[seg]):
+            assert sp != K.SPAN_NONE
+            lists[(int(i), t)] = int(sp)
+    px, py = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    wide = 0
     for i in range(n):
-        c0g, c1g = np.ceil(xy[i, 0] - ex[i]), np.floor(xy[i, 0] + ex[i])
-        r0g, r1g = np.ceil(xy[i, 1] - ey[i]), np.floor(xy[i, 1] + ey[i])
-        for x0 in range(0, W, 16):
-            for y0 in range(0, H, 16):
-                r0, r1, h0, h1 = K._box(rows[i, K.P_BX], rows[i, K.P_BY], x0, x0 + 16, y0, y0 + 16)
-                c0, c1 = max(x0, c0g), min(x0 + 15, c1g)
-                if c1 < c0:
-                    assert h1 <= h0
-                    continue
-                want = (max(y0, r0g), min(y0 + 15, r1g))
-                if want[1] < want[0]:
-                    assert r1 < r0  # no rows (the spans are clamped to the image, so the values differ)
-                else:
-                    assert (r0, r1) == want
-                assert (h0, h1) == (0 if c0 < x0 + 8 else 8, 8 if c1 < x0 + 8 else 16)
-                checked += r1 >= r0
-    assert checked > 100
+        r = rows[i].astype(np.float64)
+        dx, dy = r[K.P_MX] - px, r[K.P_MY] - py
+        tn = r[K.P_A2] * dx * dx + r[K.P_C2] * dy * dy + r[K.P_B2] * dx * dy
+        reach = (tn <= 0) & (tn + r[K.P_LO] >= K.LOG2_ALPHA_THR + 1e-4)  # a hair inside: float32 rounding
+        yy, xx = np.nonzero(reach)
+        if yy.size and (np.ptp(xx // 16) >= 2 or np.ptp(yy // 16) >= 2):
+            wide += 1
+        for y, x in zip(yy, xx):
+            t = (y // 16) * ntx + x // 16
+            assert (i, t) in lists, f"Gaussian {i} reaches pixel ({x}, {y}) but tile {t} does not list it"
+            lo, hi = (lists[(i, t)] >> (8 * ((x % 16) // 8))) & 15, (lists[(i, t)] >> (8 * ((x % 16) // 8) + 4)) & 15
+            assert lo <= y % 16 <= hi, f"Gaussian {i}: row {y} outside its half's rows [{lo}, {hi}] in tile {t}"
+    assert wide >= 20
+    assert len(lists) == tile_start[-1]
 
 
 @numba.njit
