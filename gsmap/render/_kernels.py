@@ -773,15 +773,6 @@ def _strip_in(s, P, Q, ut, mx, my, c0, c1, r0, r1, x):
     return lo, (hi if ca <= cb else -ONE)
 
 
-@njit(inline="always")
-def _strip_of(rows, i, c0, c1, r0, r1, m):
-    """Rows (lo, hi) (float32) of row i's ellipse in the image's m-th 8-column strip, given
-    its box [c0, c1] x [r0, r1] clamped to the image (_pixel_box); hi < lo: none."""
-    sc, P, Q, ut = _strip_params(rows[i, P_A2], rows[i, P_B2], rows[i, P_C2], rows[i, P_LO])
-    return _strip_in(sc, P, Q, ut, rows[i, P_MX], rows[i, P_MY], np.float32(c0), np.float32(c1), np.float32(r0),
-                     np.float32(r1), np.float32(8 * m))
-
-
 NREC = 8  # a Gaussian's binning record: tile box x0 x1 y0 y1, the spans of its first 2x2 tiles
 NBF = 12  # float planes of the record pass: mx my a2 b2 c2 lo, pixel box c0 c1 r0 r1, radii
 
@@ -971,9 +962,13 @@ def _far_spans(rows, i, x0, x1, y0, y1, W, H, out, q):
     into out[q:], from its row; returns the next q.  Not inlined: the binning loops rarely
     need it and stay lean."""
     c0, c1, r0, r1 = _pixel_box(rows, i, W, H)
+    fc0, fc1, fr0, fr1 = np.float32(c0), np.float32(c1), np.float32(r0), np.float32(r1)
+    mx, my = rows[i, P_MX], rows[i, P_MY]
+    sc, P, Q, ut = _strip_params(rows[i, P_A2], rows[i, P_B2], rows[i, P_C2], rows[i, P_LO])
     for tx in range(x0, x1):
-        lo0, hi0 = _strip_of(rows, i, c0, c1, r0, r1, 2 * tx)
-        lo1, hi1 = _strip_of(rows, i, c0, c1, r0, r1, 2 * tx + 1)
+        xs = np.float32(TS * tx)
+        lo0, hi0 = _strip_in(sc, P, Q, ut, mx, my, fc0, fc1, fr0, fr1, xs)
+        lo1, hi1 = _strip_in(sc, P, Q, ut, mx, my, fc0, fc1, fr0, fr1, xs + np.float32(8.0))
         for ty in range(y0, y1):
             out[q] = np.uint16(_tile_spans(lo0, hi0, lo1, hi1, np.float32(TS * ty)))
             q += 1
