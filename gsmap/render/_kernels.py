@@ -774,7 +774,6 @@ def _strip_in(s, P, Q, ut, mx, my, c0, c1, r0, r1, x):
 
 
 NREC = 8  # a Gaussian's binning record: tile box x0 x1 y0 y1, the spans of its first 2x2 tiles
-NBF = 12  # float planes of the record pass: mx my a2 b2 c2 lo, pixel box c0 c1 r0 r1, radii
 
 
 @njit(inline="always")
@@ -834,62 +833,49 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
         rank[k] = j
     # each Gaussian's record, stored at its depth rank: rows read in memory order in blocks of
     # BV; its tile box and the spans of its first 2x2 tiles computed branch-free over a block
+    # (reading the rows there, gathers, beat copying them into the scratch first: 50k 1.3x)
     rec = np.empty((n, NREC), np.uint16)
     fW1, fH1 = np.float32(W - 1), np.float32(H - 1)
     inv = np.float32(1.0 / TS)
     for blk in prange((n + BV - 1) // BV):
-        # one flat scratch for the inputs and outputs of a block, unsigned offsets: LLVM sees
+        # the block's records as float planes of one flat scratch, unsigned offsets: LLVM sees
         # the planes are disjoint (no runtime alias checks that keep the loop scalar)
-        sb = np.empty((NBF + NREC) * BV, np.float32)
+        sb = np.empty(NREC * BV, np.float32)
         k0 = blk * BV
         nb = min(BV, n - k0)
-        for j in range(nb):
-            i = vis[k0 + j]
-            c0, c1 = _unpack_span(rows[i, P_BX])
-            r0, r1 = _unpack_span(rows[i, P_BY])
-            u = np.uint64(j)
-            sb[_pl(0) + u] = rows[i, P_MX]
-            sb[_pl(1) + u] = rows[i, P_MY]
-            sb[_pl(2) + u] = rows[i, P_A2]
-            sb[_pl(3) + u] = rows[i, P_B2]
-            sb[_pl(4) + u] = rows[i, P_C2]
-            sb[_pl(5) + u] = rows[i, P_LO]
-            sb[_pl(6) + u] = np.float32(c0)
-            sb[_pl(7) + u] = np.float32(c1)
-            sb[_pl(8) + u] = np.float32(r0)
-            sb[_pl(9) + u] = np.float32(r1)
-            sb[_pl(10) + u] = np.float32(radii[i, 0])
-            sb[_pl(11) + u] = np.float32(radii[i, 1])
         for j in range(nb):  # vectorised
             u = np.uint64(j)
-            mx = sb[_pl(0) + u]
-            my = sb[_pl(1) + u]
-            c0 = max(sb[_pl(6) + u], ZERO)
-            c1 = min(sb[_pl(7) + u], fW1)
-            r0 = max(sb[_pl(8) + u], ZERO)
-            r1 = min(sb[_pl(9) + u], fH1)
-            x0, x1, y0, y1 = _tile_rect(mx, my, sb[_pl(10) + u], sb[_pl(11) + u], ntx, nty)
+            i = vis[k0 + j]
+            mx = rows[i, P_MX]
+            my = rows[i, P_MY]
+            bc0, bc1 = _unpack_span(rows[i, P_BX])
+            br0, br1 = _unpack_span(rows[i, P_BY])
+            c0 = max(np.float32(bc0), ZERO)
+            c1 = min(np.float32(bc1), fW1)
+            r0 = max(np.float32(br0), ZERO)
+            r1 = min(np.float32(br1), fH1)
+            x0, x1, y0, y1 = _tile_rect(mx, my, radii[i, 0], radii[i, 1], ntx, nty)
             x0 = max(x0, np.floor(c0 * inv))  # less the tiles the pixel box misses
             x1 = min(x1, np.floor(c1 * inv) + ONE)
             y0 = max(y0, np.floor(r0 * inv))
             y1 = min(y1, np.floor(r1 * inv) + ONE)
             empty = (c1 < c0) | (r1 < r0) | (x1 <= x0) | (y1 <= y0)
-            sb[_pl(NBF + 0) + u] = x0
-            sb[_pl(NBF + 1) + u] = x0 if empty else x1
-            sb[_pl(NBF + 2) + u] = y0
-            sb[_pl(NBF + 3) + u] = y1
-            sc, P, Q, ut = _strip_params(sb[_pl(2) + u], sb[_pl(3) + u], sb[_pl(4) + u], sb[_pl(5) + u])
+            sb[_pl(0) + u] = x0
+            sb[_pl(1) + u] = x0 if empty else x1
+            sb[_pl(2) + u] = y0
+            sb[_pl(3) + u] = y1
+            sc, P, Q, ut = _strip_params(rows[i, P_A2], rows[i, P_B2], rows[i, P_C2], rows[i, P_LO])
             for cx in range(2):
                 xs = (x0 + np.float32(cx)) * np.float32(TS)
                 lo0, hi0 = _strip_in(sc, P, Q, ut, mx, my, c0, c1, r0, r1, xs)
                 lo1, hi1 = _strip_in(sc, P, Q, ut, mx, my, c0, c1, r0, r1, xs + np.float32(8.0))
                 for ry in range(2):
-                    sb[_pl(NBF + 4 + 2 * cx + ry) + u] = _tile_spans(lo0, hi0, lo1, hi1,
+                    sb[_pl(4 + 2 * cx + ry) + u] = _tile_spans(lo0, hi0, lo1, hi1,
                                                                       (y0 + np.float32(ry)) * np.float32(TS))
         for j in range(nb):
             jr = rank[k0 + j]
             for c in range(NREC):
-                rec[jr, c] = np.uint16(sb[_pl(NBF + c) + np.uint64(j)])
+                rec[jr, c] = np.uint16(sb[_pl(c) + np.uint64(j)])
     # Gaussians with more than 2x2 tiles (few, but a third of the candidates at 300k full
     # resolution): their spans found once, by the counting pass, in a scratch per chunk
     fbase = np.zeros(nchunks + 1, np.int64)
