@@ -942,7 +942,7 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
     return tile_start, ids, slots, spans, perm
 
 
-@njit(nogil=True, error_model="numpy", cache=True)
+@njit(**_OPTS)
 def _far_spans(rows, i, x0, x1, y0, y1, W, H, out, q):
     """The spans of Gaussian i in each tile of its tile box [x0,x1) x [y0,y1) (column-major)
     into out[q:], from its row; returns the next q.  Not inlined: the binning loops rarely
