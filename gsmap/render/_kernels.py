@@ -728,12 +728,14 @@ def _strip_params(A2, B2, C2, lo):
 
 
 @njit(inline="always")
-def _strip_rows(s, P, Q, ut, mx, my, ca, cb, r0, r1):
-    """Rows [lo, hi] within [r0, r1] where the ellipse of _strip_params meets the pixel
-    columns [ca, cb] (lo > hi: none), all float32 holding integers: every pixel of the strip
-    with alpha >= 1/255 lies in them.  Over the strip the ellipse's top is at the top
-    point's dx clamped into the strip (its upper boundary is concave in dx), its bottom
-    likewise."""
+def _strip_rows(s, P, Q, ut, mx, my, c0, c1, r0, r1, x):
+    """Rows (lo, hi) within the box rows [r0, r1] where the ellipse of _strip_params meets
+    the box columns [c0, c1] inside the strip of columns [x, x + 7] (hi < lo: none), all
+    float32 holding integers (vectorises): every pixel of the strip with alpha >= 1/255
+    lies in them.  Over the strip the ellipse's top is at the top point's dx clamped into
+    the strip (its upper boundary is concave in dx), its bottom likewise."""
+    ca = max(c0, x)
+    cb = min(c1, x + np.float32(7.0))
     ua = mx - cb
     ub = mx - ca
     uc = min(max(ut, ua), ub)
@@ -742,7 +744,24 @@ def _strip_rows(s, P, Q, ut, mx, my, ca, cb, r0, r1):
     wmin = s * ud - np.sqrt(max(ZERO, P - Q * ud * ud))
     lo = np.ceil(min(max(my - wmax, _F_LO), _F_HI))
     hi = np.floor(min(max(my - wmin, _F_LO), _F_HI))
-    return max(r0, lo), min(r1, hi)
+    return max(r0, lo), (min(r1, hi) if ca <= cb else -ONE)
+
+
+@njit(inline="always")
+def _row_ellipse(rows, i):
+    """(s, P, Q, ut, mx, my): row i's ellipse for _strip_rows."""
+    sc, P, Q, ut = _strip_params(rows[i, P_A2], rows[i, P_B2], rows[i, P_C2], rows[i, P_LO])
+    return sc, P, Q, ut, rows[i, P_MX], rows[i, P_MY]
+
+
+@njit(inline="always")
+def _column_strips(ell, c0, c1, r0, r1, xs):
+    """Rows (lo0, hi0, lo1, hi1) of the ellipse ell (_row_ellipse), box [c0, c1] x [r0, r1],
+    in the two 8-column strips of the tile column starting at column xs (all float32)."""
+    sc, P, Q, ut, mx, my = ell
+    lo0, hi0 = _strip_rows(sc, P, Q, ut, mx, my, c0, c1, r0, r1, xs)
+    lo1, hi1 = _strip_rows(sc, P, Q, ut, mx, my, c0, c1, r0, r1, xs + np.float32(8.0))
+    return lo0, hi0, lo1, hi1
 
 
 SPAN_NONE = np.uint16(0x0F0F)  # an intersection's half-row spans when both halves are empty
@@ -756,24 +775,29 @@ def _unpack_half(sp, hh):
 
 
 @njit(inline="always")
-def _pixel_box(rows, i, W, H):
-    """Pixel columns [c0, c1] and rows [r0, r1] of row i's ellipse box, clamped to the image."""
+def _pixel_box(rows, i, fW1, fH1):
+    """Pixel columns [c0, c1] and rows [r0, r1] of row i's ellipse box clamped to the image
+    (fW1, fH1 = W - 1, H - 1), as float32 (int32 -> float32 converts in vectors, int64 does
+    not in AVX2)."""
     c0, c1 = _unpack_span(rows[i, P_BX])
     r0, r1 = _unpack_span(rows[i, P_BY])
-    return max(c0, 0), min(c1, W - 1), max(r0, 0), min(r1, H - 1)
-
-
-@njit(inline="always")
-def _strip_in(s, P, Q, ut, mx, my, c0, c1, r0, r1, x):
-    """_strip_rows (all float32: vectorises) over the box columns [c0, c1] inside the strip
-    of columns [x, x + 7]; hi = -1 when the box misses the strip."""
-    ca = max(c0, x)
-    cb = min(c1, x + np.float32(7.0))
-    lo, hi = _strip_rows(s, P, Q, ut, mx, my, ca, cb, r0, r1)
-    return lo, (hi if ca <= cb else -ONE)
+    return (max(np.float32(c0), ZERO), min(np.float32(c1), fW1), max(np.float32(r0), ZERO),
+            min(np.float32(r1), fH1))
 
 
 NREC = 8  # a Gaussian's binning record: tile box x0 x1 y0 y1, the spans of its first 2x2 tiles
+
+
+@njit(inline="always")
+def _is_wide(rec, j):
+    """Record j's tile box is larger than the 2x2 tiles whose spans the record holds."""
+    return (np.int64(rec[j, 1]) - rec[j, 0] > 2) | (np.int64(rec[j, 3]) - rec[j, 2] > 2)
+
+
+@njit(inline="always")
+def _near_span(rec, j, tx, ty):
+    """The spans record j holds for tile (tx, ty) of its first 2x2 tiles."""
+    return rec[j, 4 + 2 * (tx - np.int64(rec[j, 0])) + (ty - np.int64(rec[j, 2]))]
 
 
 @njit(inline="always")
@@ -846,15 +870,8 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
         for j in range(nb):  # vectorised
             u = np.uint64(j)
             i = vis[k0 + j]
-            mx = rows[i, P_MX]
-            my = rows[i, P_MY]
-            bc0, bc1 = _unpack_span(rows[i, P_BX])
-            br0, br1 = _unpack_span(rows[i, P_BY])
-            c0 = max(np.float32(bc0), ZERO)
-            c1 = min(np.float32(bc1), fW1)
-            r0 = max(np.float32(br0), ZERO)
-            r1 = min(np.float32(br1), fH1)
-            x0, x1, y0, y1 = _tile_rect(mx, my, radii[i, 0], radii[i, 1], ntx, nty)
+            c0, c1, r0, r1 = _pixel_box(rows, i, fW1, fH1)
+            x0, x1, y0, y1 = _tile_rect(rows[i, P_MX], rows[i, P_MY], radii[i, 0], radii[i, 1], ntx, nty)
             x0 = max(x0, np.floor(c0 * inv))  # less the tiles the pixel box misses
             x1 = min(x1, np.floor(c1 * inv) + ONE)
             y0 = max(y0, np.floor(r0 * inv))
@@ -864,11 +881,9 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
             sb[_pl(1) + u] = x0 if empty else x1
             sb[_pl(2) + u] = y0
             sb[_pl(3) + u] = y1
-            sc, P, Q, ut = _strip_params(rows[i, P_A2], rows[i, P_B2], rows[i, P_C2], rows[i, P_LO])
+            ell = _row_ellipse(rows, i)
             for cx in range(2):
-                xs = (x0 + np.float32(cx)) * np.float32(TS)
-                lo0, hi0 = _strip_in(sc, P, Q, ut, mx, my, c0, c1, r0, r1, xs)
-                lo1, hi1 = _strip_in(sc, P, Q, ut, mx, my, c0, c1, r0, r1, xs + np.float32(8.0))
+                lo0, hi0, lo1, hi1 = _column_strips(ell, c0, c1, r0, r1, (x0 + np.float32(cx)) * np.float32(TS))
                 for ry in range(2):
                     sb[_pl(4 + 2 * cx + ry) + u] = _tile_spans(lo0, hi0, lo1, hi1,
                                                                       (y0 + np.float32(ry)) * np.float32(TS))
@@ -882,9 +897,8 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
     for c in prange(nchunks):
         m = 0
         for j in range(c * n // nchunks, (c + 1) * n // nchunks):
-            nx = np.int64(rec[j, 1]) - rec[j, 0]
-            ny = np.int64(rec[j, 3]) - rec[j, 2]
-            m += nx * ny if (nx > 2) | (ny > 2) else 0
+            if _is_wide(rec, j):
+                m += (np.int64(rec[j, 1]) - rec[j, 0]) * (np.int64(rec[j, 3]) - rec[j, 2])
         fbase[c + 1] = m
     for c in range(nchunks):
         fbase[c + 1] += fbase[c]
@@ -894,7 +908,7 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
         q = fbase[c]
         for j in range(c * n // nchunks, (c + 1) * n // nchunks):
             x0, x1, y0, y1 = np.int64(rec[j, 0]), np.int64(rec[j, 1]), np.int64(rec[j, 2]), np.int64(rec[j, 3])
-            if (x1 - x0 > 2) | (y1 - y0 > 2):
+            if _is_wide(rec, j):
                 q = _far_spans(rows, perm[j], x0, x1, y0, y1, W, H, far, q)
                 q0 = q - (x1 - x0) * (y1 - y0)
                 for tx in range(x0, x1):
@@ -904,8 +918,7 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
                 continue
             for tx in range(x0, x1):
                 for ty in range(y0, y1):
-                    sp = rec[j, 4 + 2 * (tx - x0) + (ty - y0)]
-                    cnt[c, ty * ntx + tx] += np.int64(sp != SPAN_NONE)  # branch-free: unpredictable
+                    cnt[c, ty * ntx + tx] += np.int64(_near_span(rec, j, tx, ty) != SPAN_NONE)  # branch-free
     tile_start = np.empty(ntiles + 1, np.int64)
     acc = 0
     for t in range(ntiles):
@@ -924,14 +937,14 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
             i = perm[j]
             kk = order[j]
             x0, x1, y0, y1 = np.int64(rec[j, 0]), np.int64(rec[j, 1]), np.int64(rec[j, 2]), np.int64(rec[j, 3])
-            isfar = (x1 - x0 > 2) | (y1 - y0 > 2)
+            wide = _is_wide(rec, j)
             for tx in range(x0, x1):
                 for ty in range(y0, y1):
-                    if isfar:
+                    if wide:
                         sp = far[q]
                         q += 1
                     else:
-                        sp = rec[j, 4 + 2 * (tx - x0) + (ty - y0)]
+                        sp = _near_span(rec, j, tx, ty)
                     if sp != SPAN_NONE:
                         t = ty * ntx + tx
                         p = cnt[c, t]
@@ -947,14 +960,10 @@ def _far_spans(rows, i, x0, x1, y0, y1, W, H, out, q):
     """The spans of Gaussian i in each tile of its tile box [x0,x1) x [y0,y1) (column-major)
     into out[q:], from its row; returns the next q.  Not inlined: the binning loops rarely
     need it and stay lean."""
-    c0, c1, r0, r1 = _pixel_box(rows, i, W, H)
-    fc0, fc1, fr0, fr1 = np.float32(c0), np.float32(c1), np.float32(r0), np.float32(r1)
-    mx, my = rows[i, P_MX], rows[i, P_MY]
-    sc, P, Q, ut = _strip_params(rows[i, P_A2], rows[i, P_B2], rows[i, P_C2], rows[i, P_LO])
+    c0, c1, r0, r1 = _pixel_box(rows, i, np.float32(W - 1), np.float32(H - 1))
+    ell = _row_ellipse(rows, i)
     for tx in range(x0, x1):
-        xs = np.float32(TS * tx)
-        lo0, hi0 = _strip_in(sc, P, Q, ut, mx, my, fc0, fc1, fr0, fr1, xs)
-        lo1, hi1 = _strip_in(sc, P, Q, ut, mx, my, fc0, fc1, fr0, fr1, xs + np.float32(8.0))
+        lo0, hi0, lo1, hi1 = _column_strips(ell, c0, c1, r0, r1, np.float32(TS * tx))
         for ty in range(y0, y1):
             out[q] = np.uint16(_tile_spans(lo0, hi0, lo1, hi1, np.float32(TS * ty)))
             q += 1
