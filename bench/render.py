@@ -5,33 +5,34 @@ against a straightforward vectorised PyTorch tile rasterizer (included below).
     python bench/render.py --quick    # small and fast (smoke test), does not overwrite the saved results
 
 Medians of >= 5 runs after a warm-up.  The machine is shared, so the load average and a
-calibration loop are recorded with the numbers.  OMP_WAIT_POLICY=PASSIVE is set before
-torch is imported (unless already set): torch's and numba's OpenMP threads otherwise
-spin-wait between parallel regions and steal the two cores from each other.
+calibration loop are recorded with the numbers.  gsmap is imported before torch, so that
+its OpenMP defaults (gsmap/__init__.py: OMP_WAIT_POLICY=PASSIVE, GOMP_SPINCOUNT=100000,
+unless already set) hold for both OpenMP runtimes in the process, torch's and numba's;
+the child processes inherit them.
 """
 
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import gsmap  # noqa: E402,F401  (its OpenMP defaults, before torch loads libgomp)
 
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import resource  # noqa: E402
 import subprocess  # noqa: E402
-import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from safetensors.torch import save_file  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 import numba  # noqa: E402
 
@@ -124,6 +125,7 @@ def machine() -> dict:
         "gsplat": gsplat.__version__,
         "cuda_available": torch.cuda.is_available(),
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+        "gomp_spincount": os.environ.get("GOMP_SPINCOUNT"),
         "loadavg_start": list(os.getloadavg()),
     }
 
@@ -295,7 +297,6 @@ def baseline_ratio(g: Gaussians, cam, reps: int) -> dict:
 
 _SUB_FIRST = r"""
 import os, sys, time, json
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 t0 = time.perf_counter()
 import torch
 t1 = time.perf_counter()
@@ -322,7 +323,6 @@ print(json.dumps(out))
 
 _SUB_PEAK = r"""
 import os, sys, json, time
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 sys.path.insert(0, {root!r})
 import torch
 from gsmap.render import render_rgbd

@@ -1,0 +1,133 @@
+"""How OpenMP's waiting policy changes the cpu renderer's speed (and the PyTorch baseline's).
+
+One process holds two OpenMP runtimes (torch's libgomp and the one numba's OpenMP layer
+loads), each with its own worker threads; how long an idle worker spins before it sleeps
+is fixed when the runtime loads, from OMP_WAIT_POLICY and GOMP_SPINCOUNT.  So each setting
+runs in processes of its own, and the settings alternate, round after round, so that a
+change of the machine's speed hits them all.  Each process measures (medians of its runs):
+the 50k fwd+bwd step at 621x188 (bench/render.py's baseline configuration), the 300k
+forward at 1242x375 and fwd+bwd at 621x188, the 50k forward at 621x188, the step's loss
+alone (torch ops only), and a few runs of the PyTorch tile baseline at 50k.
+
+    python bench/render_omp.py              # prints JSON, saves bench/results/render_omp.json
+    python bench/render_omp.py --quick      # small scenes, 2 rounds, not saved unless --out
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+SETTINGS = {  # name -> environment of the child processes
+    "passive": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"},  # gsmap's default until session 11
+    "spin_20k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "20000"},
+    "spin_100k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "100000"},  # gsmap's default now
+    "spin_300k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "300000"},  # libgomp's own when no policy is set
+    "active": {"OMP_WAIT_POLICY": "ACTIVE", "GOMP_SPINCOUNT": "INFINITE"},
+}
+
+_CHILD = r"""
+import json, sys, time
+sys.path.insert(0, {root!r}); sys.path.insert(0, {bench!r})
+import gsmap  # before torch (the environment is set already: gsmap's defaults do not override it)
+import numpy as np, torch
+from render import fwd_bwd_fn
+from gsmap.render import render_rgbd
+from gsmap.render.scenes import driving_scene, kitti_camera
+
+def med(fn, n):
+    fn()
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter(); fn(); ts.append(time.perf_counter() - t0)
+    return round(float(np.median(ts)) * 1e3, 2)
+
+n_small, n_big, reps = {n_small}, {n_big}, {reps}
+g_small, g_big = driving_scene(n_small, seed=0), driving_scene(n_big, seed=0)
+lo, hi = kitti_camera(621, 188), kitti_camera(1242, 375)
+rgb = torch.rand(188, 621, 3, requires_grad=True)
+depth = torch.rand(188, 621, requires_grad=True)
+
+def loss_only():
+    rgb.grad = None; depth.grad = None
+    ((rgb - 0.5).abs().mean() + 0.01 * depth.mean()).backward()
+
+out = dict(
+    fwdbwd_ms_621x188_small=med(fwd_bwd_fn(g_small, lo), 4 * reps),
+    forward_ms_1242x375_big=med(lambda: render_rgbd(g_big, hi, backend="cpu"), reps),
+    fwdbwd_ms_621x188_big=med(fwd_bwd_fn(g_big, lo), reps),
+    forward_ms_621x188_small=med(lambda: render_rgbd(g_small, lo, backend="cpu"), 4 * reps),
+    loss_only_ms_621x188=med(loss_only, 20 * reps),
+)
+if {baseline}:
+    out["torch_tiles_fwdbwd_ms_621x188_small"] = med(fwd_bwd_fn(g_small, lo, "torch_tiles"), {baseline})
+print(json.dumps(out))
+"""
+
+
+def run_child(setting: str, n_small: int, n_big: int, reps: int, baseline: int) -> dict:
+    env = dict(os.environ)
+    env.update(SETTINGS[setting])
+    code = _CHILD.format(root=str(ROOT), bench=str(ROOT / "bench"), n_small=n_small, n_big=n_big, reps=reps,
+                         baseline=baseline)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=1800)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-2000:])
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rounds", type=int, default=None, help="processes per setting, alternating (default 5)")
+    ap.add_argument("--quick", action="store_true", help="small scenes, 2 rounds; not saved unless --out")
+    ap.add_argument("--out", type=Path, default=None, help="where to save (default bench/results/render_omp.json)")
+    args = ap.parse_args(argv)
+    q = args.quick
+    rounds = args.rounds or (2 if q else 5)
+    n_small, n_big = (10_000, 30_000) if q else (50_000, 300_000)
+    reps, baseline = (3, 1) if q else (10, 3)
+
+    from render import machine  # bench/render.py (imports gsmap, torch, numba)
+
+    res = {"what": "each setting in processes of its own, alternating; per measure the median over the processes "
+                   "of each process's median",
+           "settings": SETTINGS, "rounds": rounds, "n_small": n_small, "n_big": n_big, "machine": machine(),
+           "runs": {k: [] for k in SETTINGS}}
+    for r in range(rounds):
+        for s in SETTINGS:
+            res["runs"][s].append(run_child(s, n_small, n_big, reps, baseline))
+            print(f"[render omp] round {r + 1}/{rounds} {s}: {res['runs'][s][-1]}", file=sys.stderr)
+    measures = list(res["runs"]["passive"][0])
+    med = {s: {m: round(float(np.median([run[m] for run in runs])), 2) for m in measures}
+           for s, runs in res["runs"].items()}
+    res["median_ms"] = med
+    res["speedup_vs_passive"] = {s: {m: round(med["passive"][m] / med[s][m], 3) for m in measures} for s in SETTINGS}
+    key = "fwdbwd_ms_621x188_small"
+    res["rounds_where_passive_was_slowest_on_the_step"] = sum(
+        all(res["runs"]["passive"][r][key] >= res["runs"][s][r][key] for s in SETTINGS) for r in range(rounds))
+    if "torch_tiles_fwdbwd_ms_621x188_small" in measures:
+        res["speedup_vs_torch_tiles"] = {s: round(med[s]["torch_tiles_fwdbwd_ms_621x188_small"] / med[s][key], 1)
+                                         for s in SETTINGS}
+    res["machine"]["loadavg_end"] = list(os.getloadavg())
+    txt = json.dumps(res, indent=1)
+    print(txt)
+    out = args.out or (None if q else ROOT / "bench" / "results" / "render_omp.json")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(txt + "\n")
+    return res
+
+
+if __name__ == "__main__":
+    main()
