@@ -211,9 +211,10 @@ def leaf_params(g: Gaussians):
     return [t.detach().clone().requires_grad_() for t in (g.means, g.quats, g.scales, g.opacities, g.colors)]
 
 
-def fwd_bwd_fn(g: Gaussians, cam, backend="cpu", raster=None):
+def fwd_bwd_fn(g: Gaussians, cam, backend="cpu", raster=None, chunk_tiles: int = 8):
     """One training-like step: render, loss, backward.  raster(gaussians, camera) -> Render
-    replaces the backend (bench/render_ab.py passes an older revision's cpu backend)."""
+    replaces the backend (bench/render_ab.py passes an older revision's cpu backend);
+    chunk_tiles is the baseline's tiles per padded chunk."""
     ps = leaf_params(g)
 
     def step():
@@ -221,7 +222,7 @@ def fwd_bwd_fn(g: Gaussians, cam, backend="cpu", raster=None):
             p.grad = None
         gs = Gaussians(*ps)
         if backend == "torch_tiles":
-            rgb, depth, alpha = torch_tile_rasterize(gs, cam)
+            rgb, depth, alpha = torch_tile_rasterize(gs, cam, chunk_tiles)
         else:
             r = rasterize(gs, cam, backend=backend) if raster is None else raster(gs, cam)
             rgb, depth = r.rgb, r.depth
@@ -267,11 +268,30 @@ def stage_breakdown(g: Gaussians, cam, reps: int) -> dict:
     return out
 
 
-def baseline_ratio(g: Gaussians, cam, reps: int) -> dict:
-    """PyTorch tile baseline vs the cpu backend on one scene, fwd+bwd of the same loss.
-    The runs alternate (one baseline run, then three of ours) so that a change of the
-    machine's load hits both; medians of each."""
-    fb, fc = fwd_bwd_fn(g, cam, "torch_tiles"), fwd_bwd_fn(g, cam, "cpu")
+BASELINE_CHUNKS = (2, 3, 4, 6, 8)  # tiles per padded chunk tried; the fastest was 3-6 on the 2-core machines
+
+
+def fastest_chunk(g: Gaussians, cam, tries: int) -> tuple[int, dict]:
+    """The baseline's own best setting: its chunk size (tiles per padded chunk trades torch's
+    per-op overhead against padding to the longest list) with the least wall time over
+    `tries` runs of each, after one warm-up run."""
+    steps = {c: fwd_bwd_fn(g, cam, "torch_tiles", chunk_tiles=c) for c in BASELINE_CHUNKS}
+    steps[BASELINE_CHUNKS[-1]]()
+    best = {c: float("inf") for c in steps}
+    for _ in range(tries):
+        for c, st in steps.items():
+            t0 = time.perf_counter()
+            st()
+            best[c] = min(best[c], time.perf_counter() - t0)
+    return min(best, key=best.get), {str(c): round(t * 1e3, 1) for c, t in best.items()}
+
+
+def baseline_ratio(g: Gaussians, cam, reps: int, chunk_tries: int = 2) -> dict:
+    """PyTorch tile baseline (at its fastest chunk size, chosen in this run) vs the cpu
+    backend on one scene, fwd+bwd of the same loss.  The runs alternate (one baseline run,
+    then three of ours) so that a change of the machine's load hits both; medians of each."""
+    chunk, chunk_ms = fastest_chunk(g, cam, chunk_tries)
+    fb, fc = fwd_bwd_fn(g, cam, "torch_tiles", chunk_tiles=chunk), fwd_bwd_fn(g, cam, "cpu")
     fb()
     fc()
     tb, tc = [], []
@@ -285,11 +305,12 @@ def baseline_ratio(g: Gaussians, cam, reps: int) -> dict:
             fc()
             tc.append(time.perf_counter() - t0)
     with torch.no_grad():  # same answer?
-        rgb_b, _, _ = torch_tile_rasterize(g, cam)
+        rgb_b, _, _ = torch_tile_rasterize(g, cam, chunk)
         r_c = render_rgbd(g, cam, backend="cpu")
     mb, mc = float(np.median(tb)) * 1e3, float(np.median(tc)) * 1e3
     return {"scene": f"{cam.width}x{cam.height}, {len(g)} Gaussians, forward+backward",
             "speedup": round(mb / mc, 1), "torch_tiles_ms": round(mb, 1), "cpu_ms": round(mc, 1),
+            "torch_tiles_chunk_tiles": chunk, "torch_tiles_best_ms_by_chunk_tiles": chunk_ms,
             "torch_tiles_runs_ms": [round(t * 1e3, 1) for t in tb], "cpu_runs_ms": [round(t * 1e3, 1) for t in tc],
             "max_abs_rgb_diff": float((rgb_b - r_c.rgb).abs().max()),
             "loadavg_start": load0, "loadavg_end": list(os.getloadavg())}
@@ -426,8 +447,9 @@ def main(argv=None):
         for nb, cb in configs:
             gb = scenes.get(nb) or driving_scene(nb, seed=0)
             key = f"{nb}_{cb.width}x{cb.height}"
-            runs[key] = baseline_ratio(gb, cb, 1 if q else max(5, reps))
-            print(f"[render bench] {key}: torch tiles {runs[key]['torch_tiles_ms']:.0f} ms vs cpu "
+            runs[key] = baseline_ratio(gb, cb, 1 if q else max(5, reps), 1 if (q or nb > 50_000) else 2)
+            print(f"[render bench] {key}: torch tiles (chunks of {runs[key]['torch_tiles_chunk_tiles']} tiles) "
+                  f"{runs[key]['torch_tiles_ms']:.0f} ms vs cpu "
                   f"{runs[key]['cpu_ms']:.1f} ms: x{runs[key]['speedup']}", file=sys.stderr)
         head = next(iter(runs))
         res["speedup_vs_torch_tiles"] = runs[head]["speedup"]
