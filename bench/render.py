@@ -268,7 +268,7 @@ def stage_breakdown(g: Gaussians, cam, reps: int) -> dict:
     return out
 
 
-BASELINE_CHUNKS = (2, 3, 4, 6, 8)  # tiles per padded chunk tried; the fastest was 3-6 on the 2-core machines
+BASELINE_CHUNKS = (1, 2, 3, 4, 6, 8)  # tiles per padded chunk tried (session 11, Xeon: 1 fastest at 300k, 2-3 at 50k/621x188, 6 at 50k/1242x375)
 
 
 def fastest_chunk(g: Gaussians, cam, tries: int) -> tuple[int, dict]:
