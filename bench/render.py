@@ -6,7 +6,7 @@ against a straightforward vectorised PyTorch tile rasterizer (included below).
 
 Medians of >= 5 runs after a warm-up.  The machine is shared, so the load average and a
 calibration loop are recorded with the numbers.  gsmap is imported before torch, so that
-its OpenMP defaults (gsmap/__init__.py: OMP_WAIT_POLICY=PASSIVE, GOMP_SPINCOUNT=100000,
+its OpenMP defaults (gsmap/__init__.py: OMP_WAIT_POLICY=PASSIVE, GOMP_SPINCOUNT=5000,
 unless already set) hold for both OpenMP runtimes in the process, torch's and numba's;
 the child processes inherit them.
 """

@@ -7,7 +7,9 @@ runs in processes of its own, and the settings alternate, round after round, so 
 change of the machine's speed hits them all.  Each process measures (medians of its runs):
 the 50k fwd+bwd step at 621x188 (bench/render.py's baseline configuration), the 300k
 forward at 1242x375 and fwd+bwd at 621x188, the 50k forward at 621x188, the step's loss
-alone (torch ops only), and a few runs of the PyTorch tile baseline at 50k.
+alone (torch ops only), and a few runs of the PyTorch tile baseline at 50k (8 tiles per
+chunk).  Then, per setting, two processes step the 50k fwd+bwd at once: a spinning idle
+worker keeps a core from the other process.
 
     python bench/render_omp.py              # prints JSON, saves bench/results/render_omp.json
     python bench/render_omp.py --quick      # small scenes, 2 rounds, not saved unless --out
@@ -31,11 +33,33 @@ import numpy as np  # noqa: E402
 
 SETTINGS = {  # name -> environment of the child processes
     "passive": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"},  # gsmap's default until session 11
+    "spin_5k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "5000"},  # gsmap's default now
     "spin_20k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "20000"},
-    "spin_100k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "100000"},  # gsmap's default now
+    "spin_100k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "100000"},
     "spin_300k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "300000"},  # libgomp's own when no policy is set
     "active": {"OMP_WAIT_POLICY": "ACTIVE", "GOMP_SPINCOUNT": "INFINITE"},
 }
+
+# Two processes rendering at once on the machine's cores: how a setting copes with sharing
+# (an idle worker that spins keeps a core from the other process's working threads).
+_CONTENDED = r"""
+import json, sys, time
+sys.path.insert(0, {root!r}); sys.path.insert(0, {bench!r})
+import gsmap
+import numpy as np, torch
+from render import fwd_bwd_fn
+from gsmap.render.scenes import driving_scene, kitti_camera
+step = fwd_bwd_fn(driving_scene({n_small}, seed=0), kitti_camera(621, 188))
+for _ in range(3):
+    step()
+print("ready", flush=True)
+sys.stdin.readline()  # start together
+t_end = time.perf_counter() + {secs}
+ts = []
+while time.perf_counter() < t_end or not ts:
+    t0 = time.perf_counter(); step(); ts.append(time.perf_counter() - t0)
+print(json.dumps(dict(steps=len(ts), median_ms=round(float(np.median(ts)) * 1e3, 2))))
+"""
 
 _CHILD = r"""
 import json, sys, time
@@ -87,14 +111,37 @@ def run_child(setting: str, n_small: int, n_big: int, reps: int, baseline: int) 
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def run_contended(setting: str, n_small: int, secs: float, n_proc: int = 2) -> list[dict]:
+    """n_proc processes stepping the fwd+bwd of n_small Gaussians at once for secs seconds."""
+    env = dict(os.environ)
+    env.update(SETTINGS[setting])
+    code = _CONTENDED.format(root=str(ROOT), bench=str(ROOT / "bench"), n_small=n_small, secs=secs)
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for _ in range(n_proc)]
+    for p in procs:  # all set up (scene, warm-up) before any starts timing
+        while p.stdout.readline().strip() != "ready":
+            if p.poll() is not None:
+                raise RuntimeError(p.stderr.read()[-2000:])
+    for p in procs:
+        p.stdin.write("go\n")
+        p.stdin.flush()
+    out = []
+    for p in procs:
+        o, e = p.communicate(timeout=1800)
+        if p.returncode != 0:
+            raise RuntimeError(e[-2000:])
+        out.append(json.loads(o.strip().splitlines()[-1]))
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rounds", type=int, default=None, help="processes per setting, alternating (default 5)")
+    ap.add_argument("--rounds", type=int, default=None, help="processes per setting, alternating (default 4)")
     ap.add_argument("--quick", action="store_true", help="small scenes, 2 rounds; not saved unless --out")
     ap.add_argument("--out", type=Path, default=None, help="where to save (default bench/results/render_omp.json)")
     args = ap.parse_args(argv)
     q = args.quick
-    rounds = args.rounds or (2 if q else 5)
+    rounds = args.rounds or (2 if q else 4)
     n_small, n_big = (10_000, 30_000) if q else (50_000, 300_000)
     reps, baseline = (3, 1) if q else (10, 3)
 
@@ -108,6 +155,12 @@ def main(argv=None):
         for s in SETTINGS:
             res["runs"][s].append(run_child(s, n_small, n_big, reps, baseline))
             print(f"[render omp] round {r + 1}/{rounds} {s}: {res['runs'][s][-1]}", file=sys.stderr)
+    secs = 5.0 if q else 15.0
+    res["contended"] = {"what": f"two processes at once, each stepping the {n_small}-Gaussian fwd+bwd at 621x188 "
+                                f"for {secs:.0f} s; median ms per step of each process", "by_setting": {}}
+    for s in SETTINGS:
+        res["contended"]["by_setting"][s] = run_contended(s, n_small, secs)
+        print(f"[render omp] two at once, {s}: {res['contended']['by_setting'][s]}", file=sys.stderr)
     measures = list(res["runs"]["passive"][0])
     med = {s: {m: round(float(np.median([run[m] for run in runs])), 2) for m in measures}
            for s, runs in res["runs"].items()}

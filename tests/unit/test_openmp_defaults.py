@@ -49,7 +49,7 @@ def _runtime_settings(stderr: str, name: str) -> list[str]:
 def test_both_openmp_runtimes_spin_briefly_then_sleep():
     out = _run({})
     assert "layer omp" in out.stdout
-    assert _runtime_settings(out.stderr, "GOMP_SPINCOUNT") == ["100000", "100000"], out.stderr[-3000:]
+    assert _runtime_settings(out.stderr, "GOMP_SPINCOUNT") == ["5000", "5000"], out.stderr[-3000:]
     assert _runtime_settings(out.stderr, "OMP_WAIT_POLICY") == ["PASSIVE", "PASSIVE"]
 
 
