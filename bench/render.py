@@ -361,6 +361,19 @@ print(json.dumps(dict(peak_rss=status("VmHWM:"), rss_before=rss0)))
 """
 
 
+def emit(res: dict, out: Path | None) -> None:
+    """Record the load at the end, print the JSON and, when out is given, save it there
+    (written whole, then renamed: an interrupted run leaves the old file)."""
+    res["machine"]["loadavg_end"] = list(os.getloadavg())
+    txt = json.dumps(res, indent=1)
+    print(txt)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(".tmp")
+        tmp.write_text(txt + "\n")
+        tmp.replace(out)
+
+
 def subprocess_json(code: str, env=None) -> dict:
     e = dict(os.environ)
     if env:
@@ -488,16 +501,8 @@ def main(argv=None):
         res["first_compile_s"] = round(cold["import_render_plus_first_render_s"] + cold.get("first_fwd_bwd_s", 0), 2)
         res["first_render_detail"]["first_compile"] = {k: round(v, 2) for k, v in cold.items()}
 
-    res["machine"]["loadavg_end"] = list(os.getloadavg())
     res["machine"]["numba_threading_layer"] = numba.threading_layer()
-    txt = json.dumps(res, indent=1)
-    print(txt)
-    out = args.out or (None if q else ROOT / "bench" / "results" / "render.json")
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(".tmp")
-        tmp.write_text(txt + "\n")
-        tmp.replace(out)
+    emit(res, args.out or (None if q else ROOT / "bench" / "results" / "render.json"))
     return res
 
 

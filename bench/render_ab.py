@@ -24,7 +24,6 @@ import gsmap  # noqa: E402,F401  (its OpenMP defaults, before torch: see bench/r
 
 import argparse  # noqa: E402
 import importlib  # noqa: E402
-import json  # noqa: E402
 import subprocess  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -36,7 +35,7 @@ import torch  # noqa: E402
 from gsmap.render.scenes import driving_scene, kitti_camera  # noqa: E402
 from gsmap.render.types import Gaussians  # noqa: E402
 
-from render import fwd_bwd_fn, machine  # noqa: E402  (bench/render.py)
+from render import emit, fwd_bwd_fn, machine  # noqa: E402  (bench/render.py)
 
 PACKAGE = "gsmap/render"
 
@@ -134,13 +133,7 @@ def main(argv=None):
             res["configs"][key] = r
             print(f"[render ab] {key}: {r['old']['median_ms']} -> {r['new']['median_ms']} ms "
                   f"(x{r['speedup']})", file=sys.stderr)
-    res["machine"]["loadavg_end"] = list(os.getloadavg())
-    txt = json.dumps(res, indent=1)
-    print(txt)
-    out = args.out or (None if args.quick else ROOT / "bench" / "results" / "render_ab.json")
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(txt + "\n")
+    emit(res, args.out or (None if args.quick else ROOT / "bench" / "results" / "render_ab.json"))
     return res
 
 

@@ -145,7 +145,7 @@ def main(argv=None):
     n_small, n_big = (10_000, 30_000) if q else (50_000, 300_000)
     reps, baseline = (3, 1) if q else (10, 3)
 
-    from render import machine  # bench/render.py (imports gsmap, torch, numba)
+    from render import emit, machine  # bench/render.py (imports gsmap, torch, numba)
 
     res = {"what": "each setting in processes of its own, alternating; per measure the median over the processes "
                    "of each process's median",
@@ -172,13 +172,7 @@ def main(argv=None):
     if "torch_tiles_fwdbwd_ms_621x188_small" in measures:
         res["speedup_vs_torch_tiles"] = {s: round(med[s]["torch_tiles_fwdbwd_ms_621x188_small"] / med[s][key], 1)
                                          for s in SETTINGS}
-    res["machine"]["loadavg_end"] = list(os.getloadavg())
-    txt = json.dumps(res, indent=1)
-    print(txt)
-    out = args.out or (None if q else ROOT / "bench" / "results" / "render_omp.json")
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(txt + "\n")
+    emit(res, args.out or (None if q else ROOT / "bench" / "results" / "render_omp.json"))
     return res
 
 
