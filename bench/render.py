@@ -268,7 +268,9 @@ def stage_breakdown(g: Gaussians, cam, reps: int) -> dict:
     return out
 
 
-BASELINE_CHUNKS = (1, 2, 3, 4, 6, 8)  # tiles per padded chunk tried (session 11, Xeon: 1 fastest at 300k, 2-3 at 50k/621x188, 6 at 50k/1242x375)
+# tiles per padded chunk tried for the baseline (session 11, Xeon: the fastest was 1-2 at 300k,
+# 2-3 at 50k/621x188, 6 at 50k/1242x375)
+BASELINE_CHUNKS = (1, 2, 3, 4, 6, 8)
 
 
 def fastest_chunk(g: Gaussians, cam, tries: int) -> tuple[int, dict]:
