@@ -40,15 +40,24 @@ SETTINGS = {  # name -> environment of the child processes
     "active": {"OMP_WAIT_POLICY": "ACTIVE", "GOMP_SPINCOUNT": "INFINITE"},
 }
 
-# Two processes rendering at once on the machine's cores: how a setting copes with sharing
-# (an idle worker that spins keeps a core from the other process's working threads).
-_CONTENDED = r"""
+# What both kinds of child process start with (the environment is set already, so gsmap's
+# defaults do not override it; gsmap comes before torch so that torch's runtime gets it too).
+_HEAD = r"""
 import json, sys, time
 sys.path.insert(0, {root!r}); sys.path.insert(0, {bench!r})
 import gsmap
 import numpy as np, torch
-from render import fwd_bwd_fn
+from render import fwd_bwd_fn, timed
+from gsmap.render import render_rgbd
 from gsmap.render.scenes import driving_scene, kitti_camera
+
+def med(fn, n):
+    return round(timed(fn, n)[0], 2)  # median wall ms of n runs after a warm-up
+"""
+
+# Two processes rendering at once on the machine's cores: how a setting copes with sharing
+# (an idle worker that spins keeps a core from the other process's working threads).
+_CONTENDED = _HEAD + r"""
 step = fwd_bwd_fn(driving_scene({n_small}, seed=0), kitti_camera(621, 188))
 for _ in range(3):
     step()
@@ -61,22 +70,7 @@ while time.perf_counter() < t_end or not ts:
 print(json.dumps(dict(steps=len(ts), median_ms=round(float(np.median(ts)) * 1e3, 2))))
 """
 
-_CHILD = r"""
-import json, sys, time
-sys.path.insert(0, {root!r}); sys.path.insert(0, {bench!r})
-import gsmap  # before torch (the environment is set already: gsmap's defaults do not override it)
-import numpy as np, torch
-from render import fwd_bwd_fn
-from gsmap.render import render_rgbd
-from gsmap.render.scenes import driving_scene, kitti_camera
-
-def med(fn, n):
-    fn()
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter(); fn(); ts.append(time.perf_counter() - t0)
-    return round(float(np.median(ts)) * 1e3, 2)
-
+_CHILD = _HEAD + r"""
 n_small, n_big, reps = {n_small}, {n_big}, {reps}
 g_small, g_big = driving_scene(n_small, seed=0), driving_scene(n_big, seed=0)
 lo, hi = kitti_camera(621, 188), kitti_camera(1242, 375)
@@ -100,11 +94,15 @@ print(json.dumps(out))
 """
 
 
-def run_child(setting: str, n_small: int, n_big: int, reps: int, baseline: int) -> dict:
+def _child(template: str, setting: str, **fmt) -> tuple[str, dict]:
+    """A child process's code and environment for one setting."""
     env = dict(os.environ)
     env.update(SETTINGS[setting])
-    code = _CHILD.format(root=str(ROOT), bench=str(ROOT / "bench"), n_small=n_small, n_big=n_big, reps=reps,
-                         baseline=baseline)
+    return template.format(root=str(ROOT), bench=str(ROOT / "bench"), **fmt), env
+
+
+def run_child(setting: str, n_small: int, n_big: int, reps: int, baseline: int) -> dict:
+    code, env = _child(_CHILD, setting, n_small=n_small, n_big=n_big, reps=reps, baseline=baseline)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=1800)
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-2000:])
@@ -113,9 +111,7 @@ def run_child(setting: str, n_small: int, n_big: int, reps: int, baseline: int) 
 
 def run_contended(setting: str, n_small: int, secs: float, n_proc: int = 2) -> list[dict]:
     """n_proc processes stepping the fwd+bwd of n_small Gaussians at once for secs seconds."""
-    env = dict(os.environ)
-    env.update(SETTINGS[setting])
-    code = _CONTENDED.format(root=str(ROOT), bench=str(ROOT / "bench"), n_small=n_small, secs=secs)
+    code, env = _child(_CONTENDED, setting, n_small=n_small, secs=secs)
     procs = [subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, env=env) for _ in range(n_proc)]
     for p in procs:  # all set up (scene, warm-up) before any starts timing
