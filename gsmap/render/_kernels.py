@@ -655,26 +655,64 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
 # --------------------------------------------------------------------------- binning
 
 
-@njit(**_OPTS)
-def radix_argsort_u32(keys):
-    """Stable LSD radix argsort of uint32 keys (3 passes of 11 bits)."""
+RADIX_BITS = 11
+RADIX_BINS = 1 << RADIX_BITS
+SORT_MIN_PER_CHUNK = 65536  # fewer keys per worker sort faster in one chunk, with no parallel regions
+
+
+@njit(inline="always")
+def _digit_histogram(k, sh, a, b, h):
+    """h [RADIX_BINS] = counts of the digits (k >> sh) & (RADIX_BINS - 1) of k[a:b]."""
+    for d in range(RADIX_BINS):
+        h[d] = 0
+    for i in range(a, b):
+        h[(k[i] >> sh) & np.uint32(RADIX_BINS - 1)] += 1
+
+
+@njit(inline="always")
+def _digit_scatter(k, idx, sh, a, b, h, ktmp, itmp):
+    """Move k[a:b] and idx[a:b], in order, to the next free slots h of their digits."""
+    for i in range(a, b):
+        d = (k[i] >> sh) & np.uint32(RADIX_BINS - 1)
+        q = h[d]
+        h[d] = q + 1
+        itmp[q] = idx[i]
+        ktmp[q] = k[i]
+
+
+@njit(parallel=True, **_OPTS)
+def radix_argsort_u32(keys, nchunks=1):
+    """Stable LSD radix argsort of uint32 keys (3 passes of 11 bits), in parallel over up
+    to nchunks contiguous chunks of at least SORT_MIN_PER_CHUNK keys: each histograms its
+    keys, every chunk's share of a bucket is placed in bucket-major, chunk-minor order (so
+    equal keys keep their order), and each chunk scatters its keys into its shares."""
     n = keys.shape[0]
-    idx = np.arange(n).astype(np.int32)
+    nc = max(1, min(nchunks, n // SORT_MIN_PER_CHUNK))
+    idx = np.empty(n, np.int32)
+    for i in range(n):
+        idx[i] = i
     tmp = np.empty(n, np.int32)
     k = keys.copy()
     ktmp = np.empty(n, np.uint32)
-    for shift in (0, 11, 22):
-        hist = np.zeros(2049, np.int64)
-        for i in range(n):
-            hist[((k[i] >> np.uint32(shift)) & np.uint32(2047)) + 1] += 1
-        for b in range(2048):
-            hist[b + 1] += hist[b]
-        for i in range(n):
-            d = (k[i] >> np.uint32(shift)) & np.uint32(2047)
-            p = hist[d]
-            hist[d] = p + 1
-            tmp[p] = idx[i]
-            ktmp[p] = k[i]
+    off = np.empty((nc, RADIX_BINS), np.int64)
+    for shift in (0, RADIX_BITS, 2 * RADIX_BITS):
+        sh = np.uint32(shift)
+        if nc == 1:  # no parallel region
+            _digit_histogram(k, sh, 0, n, off[0])
+        else:
+            for c in prange(nc):
+                _digit_histogram(k, sh, c * n // nc, (c + 1) * n // nc, off[c])
+        acc = 0
+        for d in range(RADIX_BINS):
+            for c in range(nc):
+                v = off[c, d]
+                off[c, d] = acc
+                acc += v
+        if nc == 1:
+            _digit_scatter(k, idx, sh, 0, n, off[0], ktmp, tmp)
+        else:
+            for c in prange(nc):
+                _digit_scatter(k, idx, sh, c * n // nc, (c + 1) * n // nc, off[c], ktmp, tmp)
         idx, tmp = tmp, idx
         k, ktmp = ktmp, k
     return idx
@@ -998,22 +1036,34 @@ def make_schedule(tile_cost, nworkers):
     return sched, wstart
 
 
-@njit(**_OPTS)
-def visible_depth_keys(radii, rows):
+KEYS_MIN_PER_CHUNK = 16384
+
+
+@njit(parallel=True, **_OPTS)
+def visible_depth_keys(radii, rows, nchunks=1):
     """Indices of the visible Gaussians (radii [N,2] > 0), ascending, and their depths'
-    float32 bits as uint32 sort keys (depth >= near > 0, so the bits sort like the values)."""
+    float32 bits as uint32 sort keys (depth >= near > 0, so the bits sort like the values);
+    counted, then written, in parallel over up to nchunks contiguous chunks."""
     N = radii.shape[0]
-    n = 0
-    for i in range(N):
-        n += 1 if radii[i, 0] > 0 else 0
+    nc = max(1, min(nchunks, N // KEYS_MIN_PER_CHUNK))
+    start = np.zeros(nc + 1, np.int64)
+    for c in prange(nc):
+        m = 0
+        for i in range(c * N // nc, (c + 1) * N // nc):
+            m += 1 if radii[i, 0] > 0 else 0
+        start[c + 1] = m
+    for c in range(nc):
+        start[c + 1] += start[c]
+    n = start[nc]
     vis = np.empty(n, np.int64)
     z = np.empty(n, np.float32)
-    j = 0
-    for i in range(N):
-        if radii[i, 0] > 0:
-            vis[j] = i
-            z[j] = rows[i, P_Z]
-            j += 1
+    for c in prange(nc):
+        j = start[c]
+        for i in range(c * N // nc, (c + 1) * N // nc):
+            if radii[i, 0] > 0:
+                vis[j] = i
+                z[j] = rows[i, P_Z]
+                j += 1
     return vis, z.view(np.uint32)
 
 

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from . import _alloc as A
 from . import _kernels as K
 from .sh import gaussian_rgb
 from .types import TILE_SIZE, Camera, Gaussians, Render, infer_sh_degree
@@ -62,8 +63,8 @@ def _project(means, quats, scales, opac, colors, cam_args, near, far, N) -> _Fra
     depth, colour from colors [N,3] unless it is empty, ellipse extents) and radii [N,2].
     cam_args = (R [3,3] f64, t [3] f64, fx, fy, cx, cy, W, H, antialiased)."""
     W, H = cam_args[6], cam_args[7]
-    rows = np.empty((N, K.PK), np.float32)
-    radii = np.empty((N, 2), np.int32)
+    rows = A.empty((N, K.PK), np.float32)
+    radii = A.empty((N, 2), np.int32)
     if N:
         R64, t64, fx, fy, cx, cy, _, _, aa = cam_args
         K.project_nograd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, near, far, aa, colors,
@@ -85,8 +86,9 @@ def _frame(rows, radii, W, H, cam_args) -> _Frame:
     fr.ntx = (W + TILE_SIZE - 1) // TILE_SIZE
     fr.nty = (H + TILE_SIZE - 1) // TILE_SIZE
     fr.rows, fr.radii = rows, radii
-    fr.vis, keys = K.visible_depth_keys(radii, rows)
-    fr.order = K.radix_argsort_u32(keys)
+    nw = max(1, numba.get_num_threads())
+    fr.vis, keys = K.visible_depth_keys(radii, rows, nw)
+    fr.order = K.radix_argsort_u32(keys, nw)
     return fr
 
 
@@ -105,13 +107,13 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
     """Step 3: rgb [H,W,3] (+ (1 - alpha) bg), expected depth [H,W], alpha [H,W]."""
     H, W = fr.H, fr.W
     fr.bg = bg
-    fr.rgb = np.empty((H, W, 3), np.float32)
-    fr.depth_img = np.empty((H, W), np.float32)
-    fr.alpha = np.empty((H, W), np.float32)
-    fr.T = np.empty((H, W), np.float32)
-    fr.accz = np.empty((H, W), np.float32)
-    fr.last = np.empty((H, W), np.int32)
-    fr.flags = np.zeros(fr.ids.shape[0], np.uint8)
+    fr.rgb = A.empty((H, W, 3), np.float32)
+    fr.depth_img = A.empty((H, W), np.float32)
+    fr.alpha = A.empty((H, W), np.float32)
+    fr.T = A.empty((H, W), np.float32)
+    fr.accz = A.empty((H, W), np.float32)
+    fr.last = A.empty((H, W), np.int32)
+    fr.flags = A.zeros(fr.ids.shape[0], np.uint8)
     evals = np.zeros(fr.ntx * fr.nty, np.int64)
     K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.spans, fr.rows, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
                  fr.alpha, fr.T, fr.accz, fr.last, fr.flags, evals)
@@ -140,15 +142,15 @@ class _Project(torch.autograd.Function):
         N, n = fr.N, fr.perm.shape[0]
         R64, t64, fx, fy, cx, cy, W, H, aa = fr.cam
         run = n > 0 and (v_means2d is not None or v_geom is not None)
-        new = np.empty if run else np.zeros  # the kernel writes every row, zeros for the culled
+        new = A.empty if run else A.zeros  # the kernel writes every row, zeros for the culled
         g_m = new((N, 3), np.float32)
         g_q = new((N, 4), np.float32)
         g_s = new((N, 3), np.float32)
         g_o = new(N, np.float32)
         g_pose = np.zeros((K.NCH_POSE, 12))
         if run:
-            v_xy = np.zeros((N, 2), np.float32) if v_means2d is None else _f32(v_means2d.reshape(N, 2))
-            v_g = np.zeros((N, 5), np.float32) if v_geom is None else _f32(v_geom)
+            v_xy = A.zeros((N, 2), np.float32) if v_means2d is None else _f32(v_means2d.reshape(N, 2))
+            v_g = A.zeros((N, 5), np.float32) if v_geom is None else _f32(v_geom)
             K.project_bwd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, aa, fr.vis, v_xy, v_g,
                           g_m, g_q, g_s, g_o, g_pose)
         s = g_pose.sum(0)
@@ -177,10 +179,10 @@ class _Composite(torch.autograd.Function):
     def backward(ctx, v_rgb, v_depth, v_alpha):
         fr: _Frame = ctx.fr
         H, W, N, n = fr.H, fr.W, fr.N, fr.perm.shape[0]
-        v_rgb = np.zeros((H, W, 3), np.float32) if v_rgb is None else _f32(v_rgb)
-        v_depth = np.zeros((H, W), np.float32) if v_depth is None else _f32(v_depth)
-        v_alpha = np.zeros((H, W), np.float32) if v_alpha is None else _f32(v_alpha)
-        new = np.empty if n else np.zeros  # the kernel writes every row, zeros for the culled
+        v_rgb = A.zeros((H, W, 3), np.float32) if v_rgb is None else _f32(v_rgb)
+        v_depth = A.zeros((H, W), np.float32) if v_depth is None else _f32(v_depth)
+        v_alpha = A.zeros((H, W), np.float32) if v_alpha is None else _f32(v_alpha)
+        new = A.empty if n else A.zeros  # the kernel writes every row, zeros for the culled
         g_xy = new((N, 2), np.float32)
         g_abs = None if ctx.target is None else new((N, 2), np.float32)
         g_geom = new((N, 5), np.float32)

@@ -41,6 +41,27 @@ def test_visible_depth_keys_sort_like_depths():
     np.testing.assert_array_equal(K.radix_argsort_u32(keys), np.argsort(keys, kind="stable"))
 
 
+@pytest.mark.parametrize("nchunks", [1, 2, 3])
+@pytest.mark.parametrize("spread", [2**32, 7])  # distinct keys; few values, long runs of equal keys
+def test_radix_argsort_in_chunks_is_stable(nchunks, spread):
+    n = 3 * K.SORT_MIN_PER_CHUNK + 11  # enough keys for three chunks
+    keys = np.random.default_rng(spread).integers(0, spread, n, dtype=np.uint64).astype(np.uint32)
+    np.testing.assert_array_equal(K.radix_argsort_u32(keys, nchunks), np.argsort(keys, kind="stable"))
+
+
+@pytest.mark.parametrize("n", [0, 1, K.KEYS_MIN_PER_CHUNK * 3 + 5])
+def test_visible_depth_keys_in_chunks_match_one_chunk(n):
+    rng = np.random.default_rng(n)
+    radii = rng.integers(-1, 3, (n, 2)).astype(np.int32)
+    rows = rng.uniform(0.01, 80.0, (n, K.PK)).astype(np.float32)
+    vis1, keys1 = K.visible_depth_keys(radii, rows, 1)
+    np.testing.assert_array_equal(vis1, np.flatnonzero(radii[:, 0] > 0))
+    for nchunks in (2, 3):
+        vis, keys = K.visible_depth_keys(radii, rows, nchunks)
+        np.testing.assert_array_equal(vis, vis1)
+        np.testing.assert_array_equal(keys, keys1)
+
+
 @numba.njit
 def _span_round_trip(lo, hi):  # in compiled code: the packed float's bits never pass through Python
     return K._unpack_span(K._pack_span(lo, hi))
