@@ -112,8 +112,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     rounds = args.rounds or (5 if args.quick else 15)
     configs = ([("forward", 30_000, (621, 188)), ("fwd+bwd", 20_000, (311, 94))] if args.quick else
-               [("forward", 300_000, (1242, 375)), ("forward", 50_000, (621, 188)),
-                ("fwd+bwd", 50_000, (621, 188)), ("fwd+bwd", 300_000, (621, 188))])
+               [("forward", 1_000_000, (1242, 375)), ("forward", 300_000, (1242, 375)),
+                ("forward", 50_000, (621, 188)), ("fwd+bwd", 50_000, (621, 188)), ("fwd+bwd", 300_000, (621, 188))])
     res = {"old": args.old, "old_commit": commit_of(args.old), "new": args.new, "new_commit": commit_of(args.new),
            "rounds": rounds, "machine": machine(), "configs": {}}
     with tempfile.TemporaryDirectory() as td:
