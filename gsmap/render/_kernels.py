@@ -46,6 +46,8 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.core.extending import intrinsic
 
+from ._simd import vabs, vexp2_int, vload, vmax, vmin, vrint, vselect, vsplat, vstore, vsum, vsum8
+
 F32 = np.float32
 ALPHA_THR = np.float32(1.0 / 255.0)
 LOG2_ALPHA_THR = np.float32(np.log2(1.0 / 255.0))  # the compositing tests log2(alpha) >= this
@@ -142,6 +144,18 @@ def exp2_clamped(t):
     """exp2_unclamped of t clamped to [-126, 0]: finite for every t (the backward masks by
     multiplying, so even its skipped pixels need finite values)."""
     return exp2_unclamped(min(max(t, T_LO), ZERO))
+
+
+@njit(inline="always")
+def vexp2_clamped(t):
+    """exp2_clamped on eight lanes (Vec8): the same polynomial and exponent bits."""
+    t = vmin(vmax(t, vsplat(T_LO)), vsplat(ZERO))
+    r = vrint(t)
+    x = t - r
+    x2 = x * x
+    poly = ((vsplat(ONE) + vsplat(E1) * x)
+            + x2 * ((vsplat(E2) + vsplat(E3) * x) + x2 * ((vsplat(E4) + vsplat(E5) * x) + x2 * vsplat(E6))))
+    return poly * vexp2_int(r)
 
 
 # --------------------------------------------------------------------------- projection
@@ -1272,13 +1286,14 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
     nw = wstart.shape[0] - 1
     n = vis.shape[0]
     buf = np.empty((nw, n, NG), np.float32)  # per-worker sums, row k for vis[k]
+    bflat = buf.reshape(nw * n * NG)  # the same memory, for the tiles' vector updates
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
         st = np.empty(NPB * TS * TS, np.float32)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
             _tile_bwd(tlist[j], tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_accz, out_last,
-                      out_flags, v_rgb, v_depth, v_alpha, g_abs, st, buf, w, rowlast)
+                      out_flags, v_rgb, v_depth, v_alpha, g_abs, st, buf, bflat, w, rowlast)
     N = g_xy.shape[0]
     for k in prange(n):  # buf rows and output rows both in memory order
         ga, gb = _gap(vis, k, N)
@@ -1303,20 +1318,21 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
         g_col[ci, 2] = buf[0, k, 9]
 
 
-NPB = 11  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y, and two per-pixel terms
-#   handed from the state pass to the geometry-gradient pass.  SF = S . dL/dfeat - T_final dL/dalpha, S the
-#   colour and depth composited behind the current Gaussian: dL/dfeat is fixed per pixel, so the dot product
-#   is accumulated instead of S's four channels
-(B_T, B_L, B_SF, B_F0, B_F1, B_F2, B_F3, B_PX, B_PY, B_X1, B_X2) = [np.uint64(256 * i) for i in range(11)]
+NPB = 9  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y.  SF = S . dL/dfeat
+#   - T_final dL/dalpha, S the colour and depth composited behind the current Gaussian: dL/dfeat is fixed
+#   per pixel, so the dot product is accumulated instead of S's four channels
+(B_T, B_L, B_SF, B_F0, B_F1, B_F2, B_F3, B_PX, B_PY) = [np.uint64(256 * i) for i in range(NPB)]
 
 
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
 def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
-              v_depth, v_alpha, g_abs, st, buf, w, rowlast):
+              v_depth, v_alpha, g_abs, st, buf, bflat, w, rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
     in front of each Gaussian is recovered by division, S accumulates the colour behind
-    it.  The per-Gaussian sums over pixels are reassociated (vector reductions, one per
-    8-column half)."""
+    it.  The pixel loop is written in eight-lane vectors (``Vec8``, one half row a step):
+    the per-Gaussian sums over pixels stay vectors over both halves' runs and are reduced
+    once per intersection (reassociated), eight of them by one transposing add tree into
+    their eight contiguous slots of the worker's buffer (``bflat`` is ``buf`` flat)."""
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
@@ -1396,18 +1412,14 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_
         B2 = rows[gi, P_B2]
         C2 = rows[gi, P_C2]
         lo = rows[gi, P_LO]
-        sx = ZERO
-        sy = ZERO
-        gA = ZERO
-        gB = ZERO
-        gC = ZERO
-        go = ZERO
-        gr = ZERO
-        gg = ZERO
-        gb = ZERO
-        gz = ZERO
-        amx = ZERO
-        amy = ZERO
+        # the running sums stay vectors over both halves' runs (Vec8), reduced once below
+        z8 = vsplat(ZERO)
+        sx = sy = gA = gB = gC = go = gr = gg = gb = gz = amx = amy = z8
+        mxv, myv = vsplat(mx), vsplat(my)
+        A2v, B2v, C2v, lov = vsplat(A2), vsplat(B2), vsplat(C2), vsplat(lo)
+        kfv, one8, thr8, amax8, half8 = vsplat(kf), vsplat(ONE), vsplat(LOG2_ALPHA_THR), vsplat(ALPHA_MAX), vsplat(HALF)
+        crv, cgv, cbv, czv = vsplat(cr), vsplat(cg), vsplat(cb), vsplat(cz)
+        Av, Bv, Cv = vsplat(A), vsplat(B), vsplat(C)
         sp = spans[k]
         hit = False
         for hh in range(2):
@@ -1422,67 +1434,56 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_
             if ra1 < ra0:
                 continue
             hit = True
-            pa = np.uint64(128 * hh + 8 * ra0)
-            pb = np.uint64(128 * hh + 8 * ra1 + 8)
-            # two passes over the run: the first steps the pixel state back and hands
-            # dL/dpower and dL/dopacity per pixel to the second, which sums the geometry
-            # gradients (one pass kept more running sums than there are vector registers)
-            for p in range(pa, pb):
-                dx = mx - st[B_PX + p]
-                dy = my - st[B_PY + p]
-                tn = A2 * dx * dx + C2 * dy * dy + B2 * dx * dy  # -log2(e) power
-                tl = tn + lo
-                araw = exp2_clamped(tl)  # o exp(-power)
-                a = min(ALPHA_MAX, araw)
-                # the forward's tests
-                vf = np.float32((kf <= st[B_L + p]) & (tn <= ZERO) & (tl >= LOG2_ALPHA_THR))
-                ra = ONE / (ONE - a)
-                Tc = st[B_T + p]
+            # one pass over the run, 8 pixels (one half row) a step: the pixel state steps back
+            # and the sums take this Gaussian's share
+            for r in range(ra0, ra1 + 1):
+                p = np.uint64(128 * hh + 8 * r)
+                dx = mxv - vload(st, B_PX + p)
+                dy = myv - vload(st, B_PY + p)
+                tn = A2v * dx * dx + C2v * dy * dy + B2v * dx * dy  # -log2(e) power
+                tl = tn + lov
+                araw = vexp2_clamped(tl)  # o exp(-power)
+                a = vmin(amax8, araw)
+                vf = (kfv <= vload(st, B_L + p)) & (tn <= z8) & (tl >= thr8)  # the forward's tests
+                ra = one8 / (one8 - a)
+                Tc = vload(st, B_T + p)
                 Tp = Tc * ra  # transmittance in front of this Gaussian
-                st[B_T + p] = Tp * vf + Tc * (ONE - vf)
-                wv = (a * Tp) * vf
-                f0 = st[B_F0 + p]
-                f1 = st[B_F1 + p]
-                f2 = st[B_F2 + p]
-                f3 = st[B_F3 + p]
-                gr += wv * f0
-                gg += wv * f1
-                gb += wv * f2
-                gz += wv * f3
-                # dL/da = Tp (c . f) - SF / (1 - a); c . f needs no alpha, so it overlaps
-                # the exp and the division
-                d_col = cr * f0 + cg * f1 + cb * f2 + cz * f3
-                sf = st[B_SF + p]
+                vstore(st, B_T + p, vselect(vf, Tp, Tc))
+                wv = vselect(vf, a * Tp, z8)
+                f0 = vload(st, B_F0 + p)
+                f1 = vload(st, B_F1 + p)
+                f2 = vload(st, B_F2 + p)
+                f3 = vload(st, B_F3 + p)
+                gr = gr + wv * f0
+                gg = gg + wv * f1
+                gb = gb + wv * f2
+                gz = gz + wv * f3
+                # dL/da = Tp (c . f) - SF / (1 - a)
+                d_col = crv * f0 + cgv * f1 + cbv * f2 + czv * f3
+                sf = vload(st, B_SF + p)
                 va = Tp * d_col - ra * sf
-                st[B_SF + p] = sf + wv * d_col
-                cm = vf * np.float32(araw <= ALPHA_MAX)  # no gradient through the clamp
-                vam = va * cm
-                st[B_X1 + p] = -a * vam
-                st[B_X2 + p] = araw * vam  # o dL/do: divided by o below
-            for p in range(pa, pb):
-                dx = mx - st[B_PX + p]
-                dy = my - st[B_PY + p]
-                vs = st[B_X1 + p]
-                go += st[B_X2 + p]
-                gA += HALF * dx * dx * vs
-                gB += dx * dy * vs
-                gC += HALF * dy * dy * vs
-                sx += dx * vs  # dL/dmeans2d = conic . (sum dx vs, sum dy vs)
-                sy += dy * vs
+                vstore(st, B_SF + p, sf + wv * d_col)
+                vam = vselect(vf & (araw <= amax8), va, z8)  # no gradient through the clamp
+                vs = z8 - a * vam
+                go = go + araw * vam  # o dL/do: divided by o below
+                dxs = dx * vs
+                dys = dy * vs
+                gA = gA + half8 * dx * dxs
+                gB = gB + dy * dxs
+                gC = gC + half8 * dy * dys
+                sx = sx + dxs  # dL/dmeans2d = conic . (sum dx vs, sum dy vs)
+                sy = sy + dys
                 if g_abs is not None:  # None: numba prunes the branch at compile time
-                    amx += abs((A * dx + B * dy) * vs)
-                    amy += abs((B * dx + C * dy) * vs)
+                    amx = amx + vabs((Av * dx + Bv * dy) * vs)
+                    amy = amy + vabs((Bv * dx + Cv * dy) * vs)
         if hit:
-            buf[w, g, 0] += A * sx + B * sy
-            buf[w, g, 1] += B * sx + C * sy
-            buf[w, g, 2] += gA
-            buf[w, g, 3] += gB
-            buf[w, g, 4] += gC
-            buf[w, g, 5] += go / o
-            buf[w, g, 6] += gz
-            buf[w, g, 7] += gr
-            buf[w, g, 8] += gg
-            buf[w, g, 9] += gb
+            sxs = vsum(sx)
+            sys_ = vsum(sy)
+            buf[w, g, 0] += A * sxs + B * sys_
+            buf[w, g, 1] += B * sxs + C * sys_
+            # slots 2-9 (conic A B C, opacity, z, r g b) in one vector: their eight sums at once
+            q = np.uint64((w * buf.shape[1] + g) * NG + 2)
+            vstore(bflat, q, vload(bflat, q) + vsum8(gA, gB, gC, go * vsplat(ONE / o), gz, gr, gg, gb))
             if g_abs is not None:
-                buf[w, g, 10] += amx
-                buf[w, g, 11] += amy
+                buf[w, g, 10] += vsum(amx)
+                buf[w, g, 11] += vsum(amy)

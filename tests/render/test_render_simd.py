@@ -1,0 +1,78 @@
+"""The eight-lane vectors of the compositing backward (gsmap/render/_simd.py) against numpy."""
+
+import numba
+import numpy as np
+import pytest
+
+from gsmap.render import _kernels as K
+from gsmap.render._simd import vabs, vexp2_int, vload, vmax, vmin, vrint, vselect, vsplat, vstore, vsum, vsum8
+
+
+@numba.njit
+def _lanewise(x, y, out):  # out [10, 8]: one row per operation, on the 8 lanes at x[3:11], y[3:11]
+    a = vload(x, 3)  # unaligned
+    b = vload(y, 3)
+    vstore(out, 0, a + b)
+    vstore(out, 8, a - b)
+    vstore(out, 16, a * b)
+    vstore(out, 24, a / b)
+    vstore(out, 32, vmin(a, b))
+    vstore(out, 40, vmax(a, b))
+    vstore(out, 48, vselect((a < b) & (b >= vsplat(0.0)), a, b))
+    vstore(out, 56, vselect((a <= b) & (a > vsplat(-1.0)), vabs(a), vsplat(7)))
+    vstore(out, 64, vrint(a * vsplat(np.float32(3.0))))
+    vstore(out, 72, vexp2_int(vrint(b * vsplat(np.float32(40.0)))))
+
+
+def test_lanewise_operations_match_numpy():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-2, 2, 16).astype(np.float32)
+    y = rng.uniform(-2, 2, 16).astype(np.float32)
+    y[5] = x[5]  # a tie: <= and >= hold, < does not
+    out = np.zeros(80, np.float32)
+    _lanewise(x, y, out)
+    a, b = x[3:11], y[3:11]
+    rows = out.reshape(10, 8)
+    np.testing.assert_array_equal(rows[0], a + b)
+    np.testing.assert_array_equal(rows[1], a - b)
+    np.testing.assert_array_equal(rows[2], a * b)
+    np.testing.assert_allclose(rows[3], a / b, rtol=1e-6)
+    np.testing.assert_array_equal(rows[4], np.minimum(a, b))
+    np.testing.assert_array_equal(rows[5], np.maximum(a, b))
+    np.testing.assert_array_equal(rows[6], np.where((a < b) & (b >= 0), a, b))
+    np.testing.assert_array_equal(rows[7], np.where((a <= b) & (a > -1), np.abs(a), 7))
+    np.testing.assert_array_equal(rows[8], np.rint(a * np.float32(3.0)))
+    np.testing.assert_array_equal(rows[9], np.exp2(np.rint(b * np.float32(40.0))).astype(np.float32))
+
+
+@numba.njit
+def _sums(x, out):  # (vectors live in registers and locals only: no lists or arrays of them)
+    vstore(out, 0, vsum8(vload(x, 0), vload(x, 8), vload(x, 16), vload(x, 24), vload(x, 32), vload(x, 40),
+                         vload(x, 48), vload(x, 56)))
+    for j in range(8):
+        out[8 + j] = vsum(vload(x, 8 * j))
+
+
+def test_lane_sums_match_numpy():
+    x = np.random.default_rng(1).uniform(-1, 1, 64).astype(np.float32)
+    out = np.zeros(16, np.float32)
+    _sums(x, out)
+    want = x.astype(np.float64).reshape(8, 8).sum(1)
+    np.testing.assert_allclose(out[:8], want, rtol=0, atol=1e-6)  # eight lane sums, one vector
+    np.testing.assert_allclose(out[8:], want, rtol=0, atol=1e-6)
+
+
+@numba.njit
+def _exp2_both(t, out):
+    vstore(out, 0, K.vexp2_clamped(vload(t, 0)))
+    for i in range(8):
+        out[8 + i] = K.exp2_clamped(t[i])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_vector_exp2_equals_the_scalar_one(seed):
+    t = np.random.default_rng(seed).uniform(-140.0, 5.0, 8).astype(np.float32)  # clamped at both ends too
+    out = np.zeros(16, np.float32)
+    _exp2_both(t, out)
+    np.testing.assert_array_equal(out[:8], out[8:])
+    np.testing.assert_allclose(out[:8], np.exp2(np.clip(t, -126, 0)), rtol=2e-7)
