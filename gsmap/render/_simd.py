@@ -11,9 +11,7 @@ and reduces them once per intersection.
 give a ``Mask8`` (``&`` combines masks), ``vselect(mask, a, b)`` picks per lane.  Arithmetic
 carries LLVM's reassoc/contract/nsz flags (as the scalar kernels' fastmath), so products and
 sums fuse into FMAs.  Loads and stores are unaligned (the scratch planes are 4-byte aligned
-arrays) and unchecked: ``arr[off:off+8]`` must lie inside the array.  Keep vectors in local
-variables only: numba's containers (lists, tuples on the heap) would store them at their
-natural 32-byte alignment into memory that is not aligned so (a test's list of them crashed).
+arrays) and unchecked: ``arr[off:off+8]`` must lie inside the array.
 """
 
 from __future__ import annotations
@@ -47,9 +45,46 @@ mask8 = Mask8Type()
 
 
 @register_model(Vec8Type)
-class _Vec8Model(models.PrimitiveModel):
-    def __init__(self, dmm, fe_type):
-        super().__init__(dmm, fe_type, _V8)
+class _Vec8Model(models.DataModel):
+    """An LLVM <8 x float> in registers and local variables; in memory that numba manages
+    (list items, heap tuples) a [8 x float], 4-byte aligned like any float32 array: stored
+    there as the vector itself, at its natural 32-byte alignment, it crashed the process
+    whenever that memory was not so aligned."""
+
+    _data = ir.ArrayType(_F32, 8)
+
+    def get_value_type(self):
+        return _V8
+
+    def get_data_type(self):
+        return self._data
+
+    def as_data(self, builder, value):
+        arr = ir.Constant(self._data, ir.Undefined)
+        for i in range(8):
+            arr = builder.insert_value(arr, builder.extract_element(value, _I32(i)), i)
+        return arr
+
+    def from_data(self, builder, value):
+        vec = ir.Constant(_V8, ir.Undefined)
+        for i in range(8):
+            vec = builder.insert_element(vec, builder.extract_value(value, i), _I32(i))
+        return vec
+
+    def load_from_data_pointer(self, builder, ptr, align=None):
+        return builder.load(builder.bitcast(ptr, _V8.as_pointer()), align=4)
+
+    def as_argument(self, builder, value):
+        return value
+
+    def from_argument(self, builder, value):
+        return value
+
+    def as_return(self, builder, value):
+        return value
+
+    def from_return(self, builder, value):
+        return value
 
 
 @register_model(Mask8Type)

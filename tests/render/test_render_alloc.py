@@ -1,6 +1,8 @@
 """The cpu backend's per-call arrays: numpy's arrays, without its huge-page advice when big."""
 
+import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,11 +46,29 @@ def _advised(a: np.ndarray) -> bool:
     return "hg" in _vm_flags(a.ctypes.data + a.nbytes // 2)
 
 
+_FRESH_PROCESS_CHECK = """
+import sys
+sys.path[:0] = {paths!r}
+import numpy as np
+from gsmap.render import _alloc as A
+from test_render_alloc import _advised
+n = (A.HUGEPAGE_ADVICE_BYTES // 4) * 16  # 64 MiB of float32: a mapping of its own
+print(int(_advised(A.empty(n, np.float32))), int(_advised(A.zeros((n // 16, 16), np.float32))),
+      int(A.empty(1000, np.float32).base is None), int(_advised(np.empty(n, np.float32))))
+"""
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/smaps")
 def test_big_arrays_carry_no_huge_page_advice():
-    n = (A.HUGEPAGE_ADVICE_BYTES // 4) * 16  # 64 MiB of float32: a mapping of its own
-    assert not _advised(A.empty(n, np.float32))
-    assert not _advised(A.zeros((n // 16, 16), np.float32))
-    assert A.empty(1000, np.float32).base is None  # numpy's own allocation below the threshold
-    # (numpy's np.empty of the same size is advised, where its huge-page advice is on)
-
+    """In a fresh process (in a long one, memory that numpy advised and freed keeps its advice
+    when malloc hands it out again, to anyone): ours carry none; numpy's own array of the same
+    size does where numpy's advice is on."""
+    paths = [str(Path(__file__).resolve().parent), str(Path(A.__file__).resolve().parents[2])]
+    out = subprocess.run([sys.executable, "-c", _FRESH_PROCESS_CHECK.format(paths=paths)], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    ours_empty, ours_zeros, small_from_numpy, numpy_big = (int(v) for v in out.stdout.split())
+    assert (ours_empty, ours_zeros) == (0, 0)
+    assert small_from_numpy == 1  # numpy's own allocation below the threshold
+    if np._core.multiarray._get_madvise_hugepage() and Path("/sys/kernel/mm/transparent_hugepage/enabled").exists():
+        assert numpy_big == 1  # the check itself sees advice where there is some

@@ -46,17 +46,26 @@ def test_lanewise_operations_match_numpy():
 
 
 @numba.njit
-def _sums(x, out):  # (vectors live in registers and locals only: no lists or arrays of them)
+def _listed(x, out):  # vectors as list items: numba's memory, 4-byte aligned (once crashed the process)
+    vs = [vload(x, 8 * j) for j in range(8)]
+    vstore(out, 0, vsum8(vs[0], vs[1], vs[2], vs[3], vs[4], vs[5], vs[6], vs[7]))
+    for j in range(8):
+        out[8 + j] = vsum(vs[j])
+
+
+@numba.njit
+def _sums(x, out):
     vstore(out, 0, vsum8(vload(x, 0), vload(x, 8), vload(x, 16), vload(x, 24), vload(x, 32), vload(x, 40),
                          vload(x, 48), vload(x, 56)))
     for j in range(8):
         out[8 + j] = vsum(vload(x, 8 * j))
 
 
-def test_lane_sums_match_numpy():
+@pytest.mark.parametrize("kernel", [_sums, _listed])
+def test_lane_sums_match_numpy(kernel):
     x = np.random.default_rng(1).uniform(-1, 1, 64).astype(np.float32)
     out = np.zeros(16, np.float32)
-    _sums(x, out)
+    kernel(x, out)
     want = x.astype(np.float64).reshape(8, 8).sum(1)
     np.testing.assert_allclose(out[:8], want, rtol=0, atol=1e-6)  # eight lane sums, one vector
     np.testing.assert_allclose(out[8:], want, rtol=0, atol=1e-6)
