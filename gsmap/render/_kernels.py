@@ -140,15 +140,10 @@ def exp2_unclamped(t):
 
 
 @njit(inline="always")
-def exp2_clamped(t):
-    """exp2_unclamped of t clamped to [-126, 0]: finite for every t (the backward masks by
-    multiplying, so even its skipped pixels need finite values)."""
-    return exp2_unclamped(min(max(t, T_LO), ZERO))
-
-
-@njit(inline="always")
 def vexp2_clamped(t):
-    """exp2_clamped on eight lanes (Vec8): the same polynomial and exponent bits."""
+    """exp2_unclamped on eight lanes (Vec8) of t clamped to [-126, 0], the same polynomial
+    and exponent bits: finite in every lane (the backward's skipped lanes are dropped by
+    selects, but a product with an infinite one would still make a NaN)."""
     t = vmin(vmax(t, vsplat(T_LO)), vsplat(ZERO))
     r = vrint(t)
     x = t - r

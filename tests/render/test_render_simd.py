@@ -75,7 +75,7 @@ def test_lane_sums_match_numpy(kernel):
 def _exp2_both(t, out):
     vstore(out, 0, K.vexp2_clamped(vload(t, 0)))
     for i in range(8):
-        out[8 + i] = K.exp2_clamped(t[i])
+        out[8 + i] = K.exp2_unclamped(min(max(t[i], K.T_LO), K.ZERO))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
