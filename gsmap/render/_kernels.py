@@ -1472,10 +1472,10 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_
                     amx = amx + vabs((Av * dx + Bv * dy) * vs)
                     amy = amy + vabs((Bv * dx + Cv * dy) * vs)
         if hit:
-            sxs = vsum(sx)
-            sys_ = vsum(sy)
-            buf[w, g, 0] += A * sxs + B * sys_
-            buf[w, g, 1] += B * sxs + C * sys_
+            sum_x = vsum(sx)
+            sum_y = vsum(sy)
+            buf[w, g, 0] += A * sum_x + B * sum_y
+            buf[w, g, 1] += B * sum_x + C * sum_y
             # slots 2-9 (conic A B C, opacity, z, r g b) in one vector: their eight sums at once
             q = np.uint64((w * buf.shape[1] + g) * NG + 2)
             vstore(bflat, q, vload(bflat, q) + vsum8(gA, gB, gC, go * vsplat(ONE / o), gz, gr, gg, gb))

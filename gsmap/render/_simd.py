@@ -131,22 +131,14 @@ def vsplat(typingctx, x):
     return None
 
 
-def _vv_intrinsic(build):
+def _vv_intrinsic(build, operand=None, result=None):
+    """An intrinsic of two operands of the type ``operand`` (default Vec8) giving ``result``
+    (default Vec8); build(builder, x, y) makes its IR."""
     def typer(typingctx, a, b):
-        if a == vec8 and b == vec8:
+        if a == (operand or vec8) and b == (operand or vec8):
             def codegen(context, builder, sig, args):
                 return build(builder, args[0], args[1])
-            return vec8(a, b), codegen
-        return None
-    return intrinsic(typer)
-
-
-def _cmp_intrinsic(op):
-    def typer(typingctx, a, b):
-        if a == vec8 and b == vec8:
-            def codegen(context, builder, sig, args):
-                return builder.fcmp_ordered(op, args[0], args[1])
-            return mask8(a, b), codegen
+            return (result or vec8)(a, b), codegen
         return None
     return intrinsic(typer)
 
@@ -161,13 +153,7 @@ vmax = _vv_intrinsic(lambda b, x, y: b.select(b.fcmp_ordered(">", x, y), x, y))
 vmax.__doc__ = "Lane-wise max (x where x > y, else y)."
 
 
-@intrinsic
-def _mand(typingctx, a, b):
-    if a == mask8 and b == mask8:
-        def codegen(context, builder, sig, args):
-            return builder.and_(args[0], args[1])
-        return mask8(a, b), codegen
-    return None
+_mand = _vv_intrinsic(lambda b, x, y: b.and_(x, y), operand=mask8, result=mask8)
 
 
 @intrinsic
@@ -248,5 +234,5 @@ def _overload_binary(op, impl, lhs, rhs):
 for _op, _impl in ((operator.add, _vadd), (operator.sub, _vsub), (operator.mul, _vmul), (operator.truediv, _vdiv)):
     _overload_binary(_op, _impl, vec8, vec8)
 for _op, _cmp in ((operator.lt, "<"), (operator.le, "<="), (operator.gt, ">"), (operator.ge, ">=")):
-    _overload_binary(_op, _cmp_intrinsic(_cmp), vec8, vec8)
+    _overload_binary(_op, _vv_intrinsic(lambda b, x, y, _c=_cmp: b.fcmp_ordered(_c, x, y), result=mask8), vec8, vec8)
 _overload_binary(operator.and_, _mand, mask8, mask8)
