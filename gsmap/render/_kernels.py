@@ -46,7 +46,8 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.core.extending import intrinsic
 
-from ._simd import vabs, vexp2_int, vload, vmax, vmin, vrint, vselect, vsplat, vstore, vsum, vsum8
+from ._simd import (vabs, vexp2_int, vlanes, vload, vload3, vload_index, vmax, vmaxlane, vmin, vrint,
+                    vselect, vsplat, vstore, vstore3, vstore_index, vsum, vsum8)
 
 F32 = np.float32
 ALPHA_THR = np.float32(1.0 / 255.0)
@@ -1089,13 +1090,16 @@ def raster_fwd(tlist, wstart, tile_start, ids, spans, rows, W, H, ntx, bg, out_r
     out_flags [n_isect] uint8: bit h set when the intersection composited some pixel in
     the tile's 8-column half h (the backward skips the others: their gradient is 0)."""
     nw = wstart.shape[0] - 1
+    npx = H * W
+    # flat views of the images: the tiles store half rows at unsigned offsets (vector stores)
+    outs = (out_rgb.reshape(3 * npx), out_depth.reshape(npx), out_alpha.reshape(npx), out_T.reshape(npx),
+            out_accz.reshape(npx), out_last.reshape(npx))
     for w in prange(nw):
         st = np.empty(NPF * TS * TS, np.float32)
         alive = np.empty(2 * TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
-            tile_evals[t] = _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha,
-                                      out_T, out_accz, out_last, out_flags, st, alive)
+            tile_evals[t] = _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, out_flags, st, alive)
 
 
 # Scratch of one tile: flat float32 planes of 256 lanes.  Inside a plane the pixels are
@@ -1117,8 +1121,7 @@ def _pix(r, l):
 
 
 @njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
-def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last,
-              out_flags, st, alive):
+def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, out_flags, st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
     Gaussian relative to the tile start (exact in float32).  Each Gaussian is applied to
@@ -1221,37 +1224,56 @@ def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, out_rgb, out_depth
                     nalive -= alive[16 * hh + r] - c
                     alive[16 * hh + r] = c
         out_flags[k] = flags
-    for hh in range(2):  # outputs in plane order: whole halves branch-free (vectorised)
+    for hh in range(2):  # outputs in plane order, a half row of 8 pixels at a time
         xh = x0 + 8 * hh
         nx = min(8, x1 - xh)
         for r in range(y1 - y0):
             base = np.uint64(128 * hh + 8 * r)
+            o = np.uint64((y0 + r) * W + xh)  # the half row's first pixel in the flat images
             if nx == 8:
-                for l in range(8):
-                    _write_pixel(st, base + np.uint64(l), y0 + r, xh + l, k0, bg, out_rgb, out_depth, out_alpha,
-                                 out_T, out_accz, out_last)
-            else:
+                _write_half_row(st, base, o, k0, bg, outs)
+            else:  # the image's right edge
                 for l in range(nx):
-                    _write_pixel(st, base + np.uint64(l), y0 + r, xh + l, k0, bg, out_rgb, out_depth, out_alpha,
-                                 out_T, out_accz, out_last)
+                    _write_pixel(st, base + np.uint64(l), o + np.uint64(l), k0, bg, outs)
     return nev
 
 
 @njit(inline="always")
-def _write_pixel(st, p, py, px, k0, bg, out_rgb, out_depth, out_alpha, out_T, out_accz, out_last):
-    """The forward's outputs at pixel (py, px) from its state at plane offset p."""
+def _write_half_row(st, p, o, k0, bg, outs):
+    """The forward's outputs of the 8 pixels at plane offset p, flat image offset o, in
+    vectors (the scalar stores at numba's signed indices cost a fifth of the kernel)."""
+    out_rgb, out_depth, out_alpha, out_T, out_accz, out_last = outs
+    one, zero = vsplat(ONE), vsplat(ZERO)
+    Tf = vabs(vload(st, F_T + p))
+    a = one - Tf
+    accz = vload(st, F_Z + p)
+    vstore3(out_rgb, np.uint64(3) * o, vload(st, F_R + p) + Tf * vsplat(bg[0]), vload(st, F_G + p) + Tf * vsplat(bg[1]),
+            vload(st, F_B + p) + Tf * vsplat(bg[2]))
+    pos = a > zero
+    vstore(out_depth, o, vselect(pos, accz / vselect(pos, a, one), zero))
+    vstore(out_alpha, o, a)
+    vstore(out_T, o, Tf)
+    vstore(out_accz, o, accz)
+    vstore_index(out_last, o, vload(st, F_L + p), k0)
+
+
+@njit(inline="always")
+def _write_pixel(st, p, o, k0, bg, outs):
+    """The forward's outputs of the pixel at plane offset p, flat image offset o."""
+    out_rgb, out_depth, out_alpha, out_T, out_accz, out_last = outs
     Tf = abs(st[F_T + p])
     a = ONE - Tf
     accz = st[F_Z + p]
-    out_rgb[py, px, 0] = st[F_R + p] + Tf * bg[0]
-    out_rgb[py, px, 1] = st[F_G + p] + Tf * bg[1]
-    out_rgb[py, px, 2] = st[F_B + p] + Tf * bg[2]
-    out_depth[py, px] = accz / a if a > ZERO else ZERO
-    out_alpha[py, px] = a
-    out_T[py, px] = Tf
-    out_accz[py, px] = accz
+    o3 = np.uint64(3) * o
+    out_rgb[o3] = st[F_R + p] + Tf * bg[0]
+    out_rgb[o3 + np.uint64(1)] = st[F_G + p] + Tf * bg[1]
+    out_rgb[o3 + np.uint64(2)] = st[F_B + p] + Tf * bg[2]
+    out_depth[o] = accz / a if a > ZERO else ZERO
+    out_alpha[o] = a
+    out_T[o] = Tf
+    out_accz[o] = accz
     lf = st[F_L + p]
-    out_last[py, px] = np.int32(k0 + np.int64(lf)) if lf >= ZERO else -1
+    out_last[o] = np.int32(k0 + np.int64(lf)) if lf >= ZERO else -1
 
 
 @njit(inline="always")
@@ -1282,13 +1304,17 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
     n = vis.shape[0]
     buf = np.empty((nw, n, NG), np.float32)  # per-worker sums, row k for vis[k]
     bflat = buf.reshape(nw * n * NG)  # the same memory, for the tiles' vector updates
+    npx = H * W
+    # flat views of the images: the tiles read half rows at unsigned offsets (vector loads)
+    ins = (out_T.reshape(npx), out_accz.reshape(npx), out_last.reshape(npx), v_rgb.reshape(3 * npx),
+           v_depth.reshape(npx), v_alpha.reshape(npx))
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
         st = np.empty(NPB * TS * TS, np.float32)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
-            _tile_bwd(tlist[j], tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_accz, out_last,
-                      out_flags, v_rgb, v_depth, v_alpha, g_abs, st, buf, bflat, w, rowlast)
+            _tile_bwd(tlist[j], tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_flags, g_abs, st, buf,
+                      bflat, w, rowlast)
     N = g_xy.shape[0]
     for k in prange(n):  # buf rows and output rows both in memory order
         ga, gb = _gap(vis, k, N)
@@ -1319,9 +1345,73 @@ NPB = 9  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y.
 (B_T, B_L, B_SF, B_F0, B_F1, B_F2, B_F3, B_PX, B_PY) = [np.uint64(256 * i) for i in range(NPB)]
 
 
+@njit(inline="always")
+def _read_half_row(st, p, o, k0, bg, ins):
+    """The backward's pixel state of the 8 pixels at plane offset p, flat image offset o
+    (all inside the image), in vectors; returns their last composited Gaussian, relative
+    to the tile's first (-1: none)."""
+    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha = ins
+    one, zero = vsplat(ONE), vsplat(ZERO)
+    Tf = vload(out_T, o)
+    rel = vload_index(out_last, o, k0)
+    vr, vg, vb = vload3(v_rgb, np.uint64(3) * o)
+    a = one - Tf
+    # rgb = acc + T bg, depth = accz / alpha, alpha = 1 - T: gradients w.r.t. the accumulated
+    # channels and alpha
+    va = vload(v_alpha, o) - (vr * vsplat(bg[0]) + vg * vsplat(bg[1]) + vb * vsplat(bg[2]))
+    pos = a > zero
+    ap = vselect(pos, a, one)
+    vz = vselect(pos, vload(v_depth, o) / ap, zero)
+    va = va - vz * (vload(out_accz, o) / ap)
+    vstore(st, B_T + p, Tf)
+    vstore(st, B_L + p, rel)
+    vstore(st, B_F0 + p, vr)
+    vstore(st, B_F1 + p, vg)
+    vstore(st, B_F2 + p, vb)
+    vstore(st, B_F3 + p, vz)
+    vstore(st, B_SF + p, zero - Tf * va)  # d alpha / d a_i = T_final / (1 - a_i); S = 0
+    return vmaxlane(rel)
+
+
+@njit(inline="always")
+def _read_pixel(st, p, o, inside, k0, bg, ins):
+    """_read_half_row for one pixel (one outside the image composites nothing)."""
+    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha = ins
+    if not inside:
+        st[B_T + p] = ONE
+        st[B_L + p] = -ONE
+        st[B_F0 + p] = ZERO
+        st[B_F1 + p] = ZERO
+        st[B_F2 + p] = ZERO
+        st[B_F3 + p] = ZERO
+        st[B_SF + p] = ZERO
+        return -ONE
+    Tf = out_T[o]
+    lk = out_last[o]
+    rel = np.float32(lk - k0) if lk >= 0 else -ONE
+    o3 = np.uint64(3) * o
+    vr = v_rgb[o3]
+    vg = v_rgb[o3 + np.uint64(1)]
+    vb = v_rgb[o3 + np.uint64(2)]
+    a = ONE - Tf
+    va = v_alpha[o] - (vr * bg[0] + vg * bg[1] + vb * bg[2])
+    vz = ZERO
+    if a > ZERO:
+        vz = v_depth[o] / a
+        va -= vz * (out_accz[o] / a)
+    st[B_T + p] = Tf
+    st[B_L + p] = rel
+    st[B_F0 + p] = vr
+    st[B_F1 + p] = vg
+    st[B_F2 + p] = vb
+    st[B_F3 + p] = vz
+    st[B_SF + p] = -(Tf * va)
+    return rel
+
+
 @njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
-def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags, v_rgb,
-              v_depth, v_alpha, g_abs, st, buf, bflat, w, rowlast):
+def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_flags, g_abs, st, buf, bflat, w,
+              rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
     in front of each Gaussian is recovered by division, S accumulates the colour behind
     it.  The pixel loop is written in eight-lane vectors (``Vec8``, one half row a step):
@@ -1335,54 +1425,31 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_
     x1 = min(x0 + TS, W)
     y1 = min(y0 + TS, H)
     k0 = tile_start[t]
-    kmax = -1
-    for r in range(TS):
-        for l in range(TS):
-            p = _pix(r, l)
-            inside = (y0 + r < y1) and (x0 + l < x1)
-            st[B_PX + p] = np.float32(x0 + l)
-            st[B_PY + p] = np.float32(y0 + r)
-            if inside:
-                py = y0 + r
-                px = x0 + l
-                Tf = out_T[py, px]
-                lk = out_last[py, px]
-                st[B_T + p] = Tf
-                st[B_L + p] = np.float32(lk - k0) if lk >= 0 else -ONE
-                kmax = max(kmax, lk)
-                # rgb = acc + T bg, depth = accz / alpha, alpha = 1 - T: gradients w.r.t.
-                # the accumulated channels and alpha
-                vr = v_rgb[py, px, 0]
-                vg = v_rgb[py, px, 1]
-                vb = v_rgb[py, px, 2]
-                vd = v_depth[py, px]
-                a = ONE - Tf
-                va = v_alpha[py, px] - (vr * bg[0] + vg * bg[1] + vb * bg[2])
-                vz = ZERO
-                if a > ZERO:
-                    vz = vd / a
-                    va -= vz * (out_accz[py, px] / a)
-                st[B_F0 + p] = vr
-                st[B_F1 + p] = vg
-                st[B_F2 + p] = vb
-                st[B_F3 + p] = vz
-                st[B_SF + p] = -(Tf * va)  # d alpha / d a_i = T_final / (1 - a_i); S = 0
-            else:
-                st[B_T + p] = ONE
-                st[B_L + p] = -ONE
-                st[B_F0 + p] = ZERO
-                st[B_F1 + p] = ZERO
-                st[B_F2 + p] = ZERO
-                st[B_F3 + p] = ZERO
-                st[B_SF + p] = ZERO
-    if kmax < 0:
-        return
-    for hh in range(2):  # last composited Gaussian of each half row
+    # each half row's pixel state from the forward's outputs and the incoming gradients, and
+    # the last Gaussian composited in it (tile-relative, -1: none)
+    lanes = vlanes()
+    for hh in range(2):
+        xh = x0 + 8 * hh
+        nx = min(8, x1 - xh)
         for r in range(TS):
-            m = -ONE
-            for l in range(8):
-                m = max(m, st[B_L + np.uint64(128 * hh + 8 * r + l)])
-            rowlast[16 * hh + r] = m
+            p = np.uint64(128 * hh + 8 * r)
+            vstore(st, B_PX + p, vsplat(xh) + lanes)
+            vstore(st, B_PY + p, vsplat(y0 + r))
+            if nx == 8 and y0 + r < y1:
+                rowlast[16 * hh + r] = _read_half_row(st, p, np.uint64((y0 + r) * W + xh), k0, bg, ins)
+            else:  # the image's edges
+                m = -ONE
+                for l in range(8):
+                    inside = (l < nx) and (y0 + r < y1)
+                    o = np.uint64((y0 + r) * W + xh + l) if inside else np.uint64(0)
+                    m = max(m, _read_pixel(st, p + np.uint64(l), o, inside, k0, bg, ins))
+                rowlast[16 * hh + r] = m
+    mrel = -ONE
+    for q in range(2 * TS):
+        mrel = max(mrel, rowlast[q])
+    if mrel < ZERO:
+        return
+    kmax = k0 + np.int64(mrel)
     for k in range(kmax, k0 - 1, -1):
         flags = out_flags[k]
         if k - PREFETCH >= k0:

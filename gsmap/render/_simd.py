@@ -1,4 +1,4 @@
-"""Eight float32 lanes as a numba value: the compositing backward's hand-vectorised loop.
+"""Eight float32 lanes as a numba value: the compositing kernels' hand-vectorised loops.
 
 numba's loop vectoriser turns each loop over a run of pixels into its own vector loop and
 reduces every running sum at the loop's end.  The backward keeps ten such sums per
@@ -6,6 +6,11 @@ intersection, over one or two half-tile runs of 1-16 vectors, so a fifth of its 
 to those reductions and to choosing between the vectoriser's loop versions (bench notes in
 docs/benchmarks.md).  With ``Vec8`` a kernel holds the sums as vectors across both runs
 and reduces them once per intersection.
+
+The compositing kernels also move their tiles' pixel state to and from the images with
+them, a half row of eight pixels at a time: ``vstore3``/``vload3`` for the interleaved
+[H,W,3] channels, ``vstore_index``/``vload_index`` for the int32 last-Gaussian image (scalar
+stores at numba's signed indices cost a fifth of the forward kernel).
 
 ``Vec8`` values come from ``vload``/``vsplat``; ``+ - * /`` act on two of them, comparisons
 give a ``Mask8`` (``&`` combines masks), ``vselect(mask, a, b)`` picks per lane.  Arithmetic
@@ -220,6 +225,109 @@ def vsum8(typingctx, a0, a1, a2, a3, a4, a5, a6, a7):
             u0, u1 = pair(t[0], t[1], lo2, hi2), pair(t[2], t[3], lo2, hi2)
             return pair(u0, u1, [0, 1, 2, 3, 8, 9, 10, 11], [4, 5, 6, 7, 12, 13, 14, 15])
         return vec8(a0, a1, a2, a3, a4, a5, a6, a7), codegen
+    return None
+
+
+_V24 = ir.VectorType(_F32, 24)
+# lane j of three vectors a, b, c at 3j, 3j+1, 3j+2 of the 24 (indices into a | b | c | undef)
+_INTERLEAVE3 = [8 * c + j for j in range(8) for c in range(3)]
+
+
+def _array_of(arr, dtype):
+    return isinstance(arr, types.Array) and arr.dtype == dtype
+
+
+@intrinsic
+def vstore3(typingctx, arr, off, a, b, c):
+    """arr[off:off+24] = a0 b0 c0 a1 b1 c1 ... (three channels of eight pixels, as an
+    [H,W,3] image stores them)."""
+    if _array_of(arr, types.float32) and isinstance(off, types.Integer) and a == b == c == vec8:
+        def codegen(context, builder, sig, args):
+            x, y, z = args[2:]
+            ab = builder.shuffle_vector(x, y, ir.Constant(ir.VectorType(_I32, 16), list(range(16))))
+            cu = builder.shuffle_vector(z, ir.Constant(_V8, ir.Undefined),
+                                        ir.Constant(ir.VectorType(_I32, 16), list(range(16))))
+            v = builder.shuffle_vector(ab, cu, ir.Constant(ir.VectorType(_I32, 24), _INTERLEAVE3))
+            a_ = context.make_array(sig.args[0])(context, builder, args[0])
+            builder.store(v, builder.bitcast(builder.gep(a_.data, [args[1]]), _V24.as_pointer()), align=4)
+            return context.get_dummy_value()
+        return types.void(arr, off, a, b, c), codegen
+    return None
+
+
+@intrinsic
+def vload3(typingctx, arr, off):
+    """The three channels (a, b, c) of the eight pixels at arr[off:off+24] (vstore3's layout)."""
+    if _array_of(arr, types.float32) and isinstance(off, types.Integer):
+        tup = types.UniTuple(vec8, 3)
+
+        def codegen(context, builder, sig, args):
+            a_ = context.make_array(sig.args[0])(context, builder, args[0])
+            v = builder.load(builder.bitcast(builder.gep(a_.data, [args[1]]), _V24.as_pointer()), align=4)
+            chans = [builder.shuffle_vector(v, ir.Constant(_V24, ir.Undefined),
+                                            ir.Constant(_VI8, [3 * j + c for j in range(8)])) for c in range(3)]
+            return context.make_tuple(builder, tup, chans)
+        return tup(arr, off), codegen
+    return None
+
+
+@intrinsic
+def vstore_index(typingctx, arr, off, rel, base):
+    """arr[off:off+8] (int32) = base + rel where rel >= 0, else -1; rel holds integers
+    (a tile-relative index), base an int (the tile's first index), added exactly in int32."""
+    if _array_of(arr, types.int32) and isinstance(off, types.Integer) and rel == vec8 and \
+            isinstance(base, types.Integer):
+        def codegen(context, builder, sig, args):
+            b = context.cast(builder, args[3], sig.args[3], types.int32)
+            bv = builder.shuffle_vector(builder.insert_element(ir.Constant(_VI8, ir.Undefined), b, _I32(0)),
+                                        ir.Constant(_VI8, ir.Undefined), ir.Constant(_VI8, [0] * 8))
+            idx = builder.add(builder.fptosi(args[2], _VI8), bv)
+            keep = builder.fcmp_ordered(">=", args[2], ir.Constant(_V8, [0.0] * 8))
+            v = builder.select(keep, idx, ir.Constant(_VI8, [-1] * 8))
+            a_ = context.make_array(sig.args[0])(context, builder, args[0])
+            builder.store(v, builder.bitcast(builder.gep(a_.data, [args[1]]), _VI8.as_pointer()), align=4)
+            return context.get_dummy_value()
+        return types.void(arr, off, rel, base), codegen
+    return None
+
+
+@intrinsic
+def vload_index(typingctx, arr, off, base):
+    """The inverse of vstore_index: arr[off:off+8] (int32) - base as floats where >= 0
+    (those differences must be below 2^24), else -1."""
+    if _array_of(arr, types.int32) and isinstance(off, types.Integer) and isinstance(base, types.Integer):
+        def codegen(context, builder, sig, args):
+            a_ = context.make_array(sig.args[0])(context, builder, args[0])
+            v = builder.load(builder.bitcast(builder.gep(a_.data, [args[1]]), _VI8.as_pointer()), align=4)
+            b = context.cast(builder, args[2], sig.args[2], types.int32)
+            bv = builder.shuffle_vector(builder.insert_element(ir.Constant(_VI8, ir.Undefined), b, _I32(0)),
+                                        ir.Constant(_VI8, ir.Undefined), ir.Constant(_VI8, [0] * 8))
+            rel = builder.sitofp(builder.sub(v, bv), _V8)
+            keep = builder.icmp_signed(">=", v, ir.Constant(_VI8, [0] * 8))
+            return builder.select(keep, rel, ir.Constant(_V8, [-1.0] * 8))
+        return vec8(arr, off, base), codegen
+    return None
+
+
+@intrinsic
+def vlanes(typingctx):
+    """The lane numbers 0, 1, ..., 7 as floats."""
+    def codegen(context, builder, sig, args):
+        return ir.Constant(_V8, [float(j) for j in range(8)])
+    return vec8(), codegen
+
+
+@intrinsic
+def vmaxlane(typingctx, a):
+    """The largest of the eight lanes as a float32."""
+    if a == vec8:
+        def codegen(context, builder, sig, args):
+            m = builder.extract_element(args[0], _I32(0))
+            for j in range(1, 8):
+                x = builder.extract_element(args[0], _I32(j))
+                m = builder.select(builder.fcmp_ordered(">", x, m), x, m)
+            return m
+        return types.float32(a), codegen
     return None
 
 

@@ -80,12 +80,22 @@ CASES = [
     dict(seed=2, sh_degree=1, background=True),
     dict(seed=10, mode="antialiased"),
     dict(seed=4, sh_degree=2, mode="antialiased", background=True),
+    # image edges inside a tile's 8-column halves: the last tile's right half 5 columns wide
+    # (77), its left half 6 and no right half (70); the pixels' state is read and written
+    # per pixel there, a half row at a time elsewhere
+    dict(seed=12, width=77, height=45),
+    dict(seed=13, width=70, height=37, background=True),
 ]
+
+
+def case_scene(case):
+    size = {k: case[k] for k in ("width", "height") if k in case}
+    return edge_case_scene(case["seed"], sh_degree=case.get("sh_degree"), **size)
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(f"{k}={v}" for k, v in c.items()))
 def test_forward_values(case):
-    g, cam = edge_case_scene(case["seed"], sh_degree=case.get("sh_degree"))
+    g, cam = case_scene(case)
     bg = torch.tensor([0.1, 0.5, 0.9]) if case.get("background") else None
     mode = case.get("mode", "classic")
     rr = ref64(g, cam, background=bg, mode=mode)
@@ -97,7 +107,7 @@ def test_forward_values(case):
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(f"{k}={v}" for k, v in c.items()))
 def test_gradients(case):
-    g, cam = edge_case_scene(case["seed"], sh_degree=case.get("sh_degree"))
+    g, cam = case_scene(case)
     bg = torch.tensor([0.1, 0.5, 0.9]) if case.get("background") else None
     mode = case.get("mode", "classic")
     w = loss_weights(cam.height, cam.width, seed=case["seed"])
