@@ -1114,12 +1114,6 @@ NPF = 8  # forward planes: T, last, acc r g b z, pixel x, pixel y
 F_T, F_L, F_R, F_G, F_B, F_Z, F_PX, F_PY = [np.uint64(256 * i) for i in range(8)]
 
 
-@njit(inline="always")
-def _pix(r, l):
-    """Offset of tile pixel (row r, column l) inside a plane."""
-    return np.uint64(128 * (l >> 3) + 8 * r + (l & 7))
-
-
 @njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
 def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, out_flags, st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels

@@ -98,9 +98,17 @@ class _Mask8Model(models.PrimitiveModel):
         super().__init__(dmm, fe_type, _M8)
 
 
-def _lane_pointer(context, builder, aryty, ary, off):
+def _lane_pointer(context, builder, aryty, ary, off, vtype=_V8):
+    """arr[off] of a 1D array as a pointer to an LLVM vector of type vtype."""
     a = context.make_array(aryty)(context, builder, ary)
-    return builder.bitcast(builder.gep(a.data, [off]), _V8.as_pointer())
+    return builder.bitcast(builder.gep(a.data, [off]), vtype.as_pointer())
+
+
+def _splat_i32(context, builder, x, xtype):
+    """Eight int32 lanes of the integer x."""
+    b = context.cast(builder, x, xtype, types.int32)
+    return builder.shuffle_vector(builder.insert_element(ir.Constant(_VI8, ir.Undefined), b, _I32(0)),
+                                  ir.Constant(_VI8, ir.Undefined), ir.Constant(_VI8, [0] * 8))
 
 
 @intrinsic
@@ -248,8 +256,7 @@ def vstore3(typingctx, arr, off, a, b, c):
             cu = builder.shuffle_vector(z, ir.Constant(_V8, ir.Undefined),
                                         ir.Constant(ir.VectorType(_I32, 16), list(range(16))))
             v = builder.shuffle_vector(ab, cu, ir.Constant(ir.VectorType(_I32, 24), _INTERLEAVE3))
-            a_ = context.make_array(sig.args[0])(context, builder, args[0])
-            builder.store(v, builder.bitcast(builder.gep(a_.data, [args[1]]), _V24.as_pointer()), align=4)
+            builder.store(v, _lane_pointer(context, builder, sig.args[0], args[0], args[1], _V24), align=4)
             return context.get_dummy_value()
         return types.void(arr, off, a, b, c), codegen
     return None
@@ -262,8 +269,7 @@ def vload3(typingctx, arr, off):
         tup = types.UniTuple(vec8, 3)
 
         def codegen(context, builder, sig, args):
-            a_ = context.make_array(sig.args[0])(context, builder, args[0])
-            v = builder.load(builder.bitcast(builder.gep(a_.data, [args[1]]), _V24.as_pointer()), align=4)
+            v = builder.load(_lane_pointer(context, builder, sig.args[0], args[0], args[1], _V24), align=4)
             chans = [builder.shuffle_vector(v, ir.Constant(_V24, ir.Undefined),
                                             ir.Constant(_VI8, [3 * j + c for j in range(8)])) for c in range(3)]
             return context.make_tuple(builder, tup, chans)
@@ -278,14 +284,10 @@ def vstore_index(typingctx, arr, off, rel, base):
     if _array_of(arr, types.int32) and isinstance(off, types.Integer) and rel == vec8 and \
             isinstance(base, types.Integer):
         def codegen(context, builder, sig, args):
-            b = context.cast(builder, args[3], sig.args[3], types.int32)
-            bv = builder.shuffle_vector(builder.insert_element(ir.Constant(_VI8, ir.Undefined), b, _I32(0)),
-                                        ir.Constant(_VI8, ir.Undefined), ir.Constant(_VI8, [0] * 8))
-            idx = builder.add(builder.fptosi(args[2], _VI8), bv)
+            idx = builder.add(builder.fptosi(args[2], _VI8), _splat_i32(context, builder, args[3], sig.args[3]))
             keep = builder.fcmp_ordered(">=", args[2], ir.Constant(_V8, [0.0] * 8))
             v = builder.select(keep, idx, ir.Constant(_VI8, [-1] * 8))
-            a_ = context.make_array(sig.args[0])(context, builder, args[0])
-            builder.store(v, builder.bitcast(builder.gep(a_.data, [args[1]]), _VI8.as_pointer()), align=4)
+            builder.store(v, _lane_pointer(context, builder, sig.args[0], args[0], args[1], _VI8), align=4)
             return context.get_dummy_value()
         return types.void(arr, off, rel, base), codegen
     return None
@@ -297,12 +299,8 @@ def vload_index(typingctx, arr, off, base):
     (those differences must be below 2^24), else -1."""
     if _array_of(arr, types.int32) and isinstance(off, types.Integer) and isinstance(base, types.Integer):
         def codegen(context, builder, sig, args):
-            a_ = context.make_array(sig.args[0])(context, builder, args[0])
-            v = builder.load(builder.bitcast(builder.gep(a_.data, [args[1]]), _VI8.as_pointer()), align=4)
-            b = context.cast(builder, args[2], sig.args[2], types.int32)
-            bv = builder.shuffle_vector(builder.insert_element(ir.Constant(_VI8, ir.Undefined), b, _I32(0)),
-                                        ir.Constant(_VI8, ir.Undefined), ir.Constant(_VI8, [0] * 8))
-            rel = builder.sitofp(builder.sub(v, bv), _V8)
+            v = builder.load(_lane_pointer(context, builder, sig.args[0], args[0], args[1], _VI8), align=4)
+            rel = builder.sitofp(builder.sub(v, _splat_i32(context, builder, args[2], sig.args[2])), _V8)
             keep = builder.icmp_signed(">=", v, ir.Constant(_VI8, [0] * 8))
             return builder.select(keep, rel, ir.Constant(_V8, [-1.0] * 8))
         return vec8(arr, off, base), codegen

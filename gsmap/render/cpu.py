@@ -49,7 +49,7 @@ class _Frame:
     """What one call computed (numpy) and its backward reads; holds no tensors, so the
     autograd nodes that keep it form no reference cycle."""
 
-    __slots__ = ("W", "H", "N", "ntx", "nty", "cam", "rows", "radii", "vis", "order", "perm", "tile_start", "ids",
+    __slots__ = ("W", "H", "N", "ntx", "nty", "nw", "cam", "rows", "radii", "vis", "order", "perm", "tile_start", "ids",
                  "slots", "spans", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha", "T",
                  "accz", "last", "flags", "n_evals", "sched_bwd", "wstart_bwd")
 
@@ -86,9 +86,9 @@ def _frame(rows, radii, W, H, cam_args) -> _Frame:
     fr.ntx = (W + TILE_SIZE - 1) // TILE_SIZE
     fr.nty = (H + TILE_SIZE - 1) // TILE_SIZE
     fr.rows, fr.radii = rows, radii
-    nw = max(1, numba.get_num_threads())
-    fr.vis, keys = K.visible_depth_keys(radii, rows, nw)
-    fr.order = K.radix_argsort_u32(keys, nw)
+    fr.nw = max(1, numba.get_num_threads())  # workers of every stage of the call
+    fr.vis, keys = K.visible_depth_keys(radii, rows, fr.nw)
+    fr.order = K.radix_argsort_u32(keys, fr.nw)
     return fr
 
 
@@ -96,11 +96,10 @@ def _bin(fr: _Frame, colors: np.ndarray, colors_per_visible: bool) -> None:
     """Step 2: per-tile lists of the visible Gaussians in depth order (the compositing reads
     fr.rows in place).  colors [n,3] in the order of fr.vis when colors_per_visible (written
     into the rows' colour columns; otherwise the rows hold the colours already)."""
-    nw = max(1, numba.get_num_threads())
     fr.colors_per_visible = colors_per_visible
     fr.tile_start, fr.ids, fr.slots, fr.spans, fr.perm = K.bin_gaussians(
-        fr.vis, fr.order, fr.rows, fr.radii, colors, colors_per_visible, fr.W, fr.H, fr.ntx, fr.nty, nw * 4)
-    fr.sched, fr.wstart = K.make_schedule(np.diff(fr.tile_start), nw)
+        fr.vis, fr.order, fr.rows, fr.radii, colors, colors_per_visible, fr.W, fr.H, fr.ntx, fr.nty, fr.nw * 4)
+    fr.sched, fr.wstart = K.make_schedule(np.diff(fr.tile_start), fr.nw)
 
 
 def _composite(fr: _Frame, bg: np.ndarray) -> None:
@@ -119,7 +118,7 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
                  fr.alpha, fr.T, fr.accz, fr.last, fr.flags, evals)
     fr.n_evals = int(evals.sum())
     # the backward's cost per tile follows the pairs the forward visited, not the list lengths
-    fr.sched_bwd, fr.wstart_bwd = K.make_schedule(evals, fr.wstart.shape[0] - 1)
+    fr.sched_bwd, fr.wstart_bwd = K.make_schedule(evals, fr.nw)
 
 
 class _Project(torch.autograd.Function):
