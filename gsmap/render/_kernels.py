@@ -665,66 +665,138 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
 # --------------------------------------------------------------------------- binning
 
 
-RADIX_BITS = 11
-RADIX_BINS = 1 << RADIX_BITS
+RADIX_MAX_BITS = 13  # widest digit: 8192 buckets (64 KiB of counts per chunk, L2-resident)
 SORT_MIN_PER_CHUNK = 65536  # fewer keys per worker sort faster in one chunk, with no parallel regions
 
 
 @njit(inline="always")
-def _digit_histogram(k, sh, a, b, h):
-    """h [RADIX_BINS] = counts of the digits (k >> sh) & (RADIX_BINS - 1) of k[a:b]."""
-    for d in range(RADIX_BINS):
-        h[d] = 0
-    for i in range(a, b):
-        h[(k[i] >> sh) & np.uint32(RADIX_BINS - 1)] += 1
+def _radix_digits(keys):
+    """(passes, digit bits) for keys [n]: only the bits below the highest one in which the
+    smallest and largest key differ take part (the ones above are common to every key:
+    depths of 5-80 m differ in the low 26 of their float bits, two passes of 13 instead of
+    three of 11), split into as few digits of at most RADIX_MAX_BITS as cover them."""
+    lo = keys[0]
+    hi = keys[0]
+    for i in range(keys.shape[0]):  # vectorised
+        lo = min(lo, keys[i])
+        hi = max(hi, keys[i])
+    x = np.uint64(lo ^ hi)
+    nbits = 0
+    while x:
+        x >>= np.uint64(1)
+        nbits += 1
+    passes = (nbits + RADIX_MAX_BITS - 1) // RADIX_MAX_BITS
+    return passes, (nbits + passes - 1) // passes if passes else 0
 
 
 @njit(inline="always")
-def _digit_scatter(k, idx, sh, a, b, h, ktmp, itmp):
-    """Move k[a:b] and idx[a:b], in order, to the next free slots h of their digits."""
+def _digit_histogram(k, sh, mask, a, b, h):
+    """h [bins] = counts of the digits (k >> sh) & mask of k[a:b]."""
+    for d in range(h.shape[0]):
+        h[d] = 0
     for i in range(a, b):
-        d = (k[i] >> sh) & np.uint32(RADIX_BINS - 1)
+        h[(k[i] >> sh) & mask] += 1
+
+
+@njit(inline="always")
+def _digit_scatter(k, idx, sh, mask, a, b, h, ktmp, itmp, first, last):
+    """Move k[a:b] and idx[a:b] (on the first pass idx[i] = i, not read; on the last the
+    keys are not moved), in order, to the next free slots h of their digits."""
+    for i in range(a, b):
+        d = (k[i] >> sh) & mask
         q = h[d]
         h[d] = q + 1
-        itmp[q] = idx[i]
-        ktmp[q] = k[i]
+        itmp[q] = np.int32(i) if first else idx[i]
+        if not last:
+            ktmp[q] = k[i]
+
+
+@njit(inline="always")
+def _bucket_offsets(off):
+    """Per-chunk counts off [nc, bins] -> each chunk's first slot per bucket, bucket-major,
+    chunk-minor (so equal keys keep their order across chunks)."""
+    acc = 0
+    for d in range(off.shape[1]):
+        for c in range(off.shape[0]):
+            v = off[c, d]
+            off[c, d] = acc
+            acc += v
+
+
+@njit(**_OPTS)
+def radix_argsort_u32(keys, nchunks=1):
+    """Stable LSD radix argsort of uint32 keys [n] -> int32 [n], over the bits in which they
+    differ (see _radix_digits: at most three passes), in parallel over up to nchunks
+    contiguous chunks of at least SORT_MIN_PER_CHUNK keys (_radix_sort_chunks), else in
+    one (_radix_sort_one: not a parallel kernel, whose loops numba compiles slower)."""
+    n = keys.shape[0]
+    if n == 0:
+        return np.empty(0, np.int32)
+    passes, bits = _radix_digits(keys)
+    if passes == 0:  # all keys equal
+        return np.arange(n).astype(np.int32)
+    nc = max(1, min(nchunks, n // SORT_MIN_PER_CHUNK))
+    if nc == 1:
+        return _radix_sort_one(keys, passes, bits)
+    return _radix_sort_chunks(keys, passes, bits, nc)
+
+
+@njit(**_OPTS)
+def _radix_sort_one(keys, passes, bits):
+    """radix_argsort_u32 in one chunk: the passes' histograms from one read of the keys."""
+    n = keys.shape[0]
+    mask = np.uint32((1 << bits) - 1)
+    # int32 counts: 32 KiB per 13-bit histogram, inside the L1 cache
+    hist = np.zeros((3, 1 << bits), np.int32)
+    s1, s2 = np.uint32(bits), np.uint32(2 * bits)
+    if passes == 3:
+        for i in range(n):
+            kk = keys[i]
+            hist[0, kk & mask] += 1
+            hist[1, (kk >> s1) & mask] += 1
+            hist[2, (kk >> s2) & mask] += 1
+    else:  # a second pass's counts are harmless when there is one
+        for i in range(n):
+            kk = keys[i]
+            hist[0, kk & mask] += 1
+            hist[1, (kk >> s1) & mask] += 1
+    for q in range(passes):
+        _bucket_offsets(hist[q:q + 1])
+    idx, ka = np.empty(n, np.int32), np.empty(n, np.uint32)
+    if passes == 1:  # the flags are constants at each call: the scatter loops specialise
+        _digit_scatter(keys, idx, np.uint32(0), mask, 0, n, hist[0], ka, idx, True, True)
+        return idx
+    ia = np.empty(n, np.int32)
+    _digit_scatter(keys, idx, np.uint32(0), mask, 0, n, hist[0], ka, ia, True, False)
+    if passes == 3:
+        kb = np.empty(n, np.uint32)
+        _digit_scatter(ka, ia, s1, mask, 0, n, hist[1], kb, idx, False, False)
+        _digit_scatter(kb, idx, s2, mask, 0, n, hist[2], ka, ia, False, True)
+        return ia
+    _digit_scatter(ka, ia, s1, mask, 0, n, hist[1], ka, idx, False, True)
+    return idx
 
 
 @njit(parallel=True, **_OPTS)
-def radix_argsort_u32(keys, nchunks=1):
-    """Stable LSD radix argsort of uint32 keys (3 passes of 11 bits), in parallel over up
-    to nchunks contiguous chunks of at least SORT_MIN_PER_CHUNK keys: each histograms its
-    keys, every chunk's share of a bucket is placed in bucket-major, chunk-minor order (so
-    equal keys keep their order), and each chunk scatters its keys into its shares."""
+def _radix_sort_chunks(keys, passes, bits, nc):
+    """radix_argsort_u32 over nc chunks: each histograms its keys, every chunk's share of a
+    bucket is placed in bucket-major, chunk-minor order, and each chunk scatters its keys
+    into its shares."""
     n = keys.shape[0]
-    nc = max(1, min(nchunks, n // SORT_MIN_PER_CHUNK))
-    idx = np.empty(n, np.int32)
-    for i in range(n):
-        idx[i] = i
-    tmp = np.empty(n, np.int32)
-    k = keys.copy()
-    ktmp = np.empty(n, np.uint32)
-    off = np.empty((nc, RADIX_BINS), np.int64)
-    for shift in (0, RADIX_BITS, 2 * RADIX_BITS):
-        sh = np.uint32(shift)
-        if nc == 1:  # no parallel region
-            _digit_histogram(k, sh, 0, n, off[0])
-        else:
-            for c in prange(nc):
-                _digit_histogram(k, sh, c * n // nc, (c + 1) * n // nc, off[c])
-        acc = 0
-        for d in range(RADIX_BINS):
-            for c in range(nc):
-                v = off[c, d]
-                off[c, d] = acc
-                acc += v
-        if nc == 1:
-            _digit_scatter(k, idx, sh, 0, n, off[0], ktmp, tmp)
-        else:
-            for c in prange(nc):
-                _digit_scatter(k, idx, sh, c * n // nc, (c + 1) * n // nc, off[c], ktmp, tmp)
+    mask = np.uint32((1 << bits) - 1)
+    idx, tmp = np.empty(n, np.int32), np.empty(n, np.int32)
+    k, ktmp = keys, np.empty(n, np.uint32)
+    off = np.empty((nc, 1 << bits), np.int32)
+    for q in range(passes):
+        sh = np.uint32(q * bits)
+        for c in prange(nc):
+            _digit_histogram(k, sh, mask, c * n // nc, (c + 1) * n // nc, off[c])
+        _bucket_offsets(off)
+        for c in prange(nc):
+            _digit_scatter(k, idx, sh, mask, c * n // nc, (c + 1) * n // nc, off[c], ktmp, tmp, q == 0,
+                           q == passes - 1)
         idx, tmp = tmp, idx
-        k, ktmp = ktmp, k
+        k, ktmp = ktmp, (np.empty(n, np.uint32) if q == 0 else k)
     return idx
 
 

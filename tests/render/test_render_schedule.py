@@ -41,12 +41,36 @@ def test_visible_depth_keys_sort_like_depths():
     np.testing.assert_array_equal(K.radix_argsort_u32(keys), np.argsort(keys, kind="stable"))
 
 
+# (low, spread): distinct keys over all 32 bits (three passes); depth-like keys that share
+# their high bits (two); few values, long runs of equal keys (one); all equal (none)
+KEY_SETS = [(0, 2**32), (0x40A00000, 0x02000000), (0x40A00000, 7), (12345, 1)]
+
+
 @pytest.mark.parametrize("nchunks", [1, 2, 3])
-@pytest.mark.parametrize("spread", [2**32, 7])  # distinct keys; few values, long runs of equal keys
-def test_radix_argsort_in_chunks_is_stable(nchunks, spread):
+@pytest.mark.parametrize("low,spread", KEY_SETS)
+def test_radix_argsort_in_chunks_is_stable(nchunks, low, spread):
     n = 3 * K.SORT_MIN_PER_CHUNK + 11  # enough keys for three chunks
-    keys = np.random.default_rng(spread).integers(0, spread, n, dtype=np.uint64).astype(np.uint32)
+    keys = (low + np.random.default_rng(spread).integers(0, spread, n, dtype=np.uint64)).astype(np.uint32)
+    before = keys.copy()
     np.testing.assert_array_equal(K.radix_argsort_u32(keys, nchunks), np.argsort(keys, kind="stable"))
+    np.testing.assert_array_equal(keys, before)  # the caller's keys are left as they were
+
+
+@pytest.mark.parametrize("low,spread,passes", [(0, 2**32, 3), (0x40A00000, 0x02000000, 2), (0x40A00000, 7, 1),
+                                               (12345, 1, 0)])
+def test_radix_digits_cover_the_bits_that_differ(low, spread, passes):
+    keys = (low + np.random.default_rng(1).integers(0, spread, 5000, dtype=np.uint64)).astype(np.uint32)
+    p, bits = K._radix_digits(keys)
+    assert p == passes
+    assert bits <= K.RADIX_MAX_BITS and p * bits >= int(keys.min() ^ keys.max()).bit_length()
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 1000])
+def test_radix_argsort_small(n):
+    keys = np.random.default_rng(n).integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32)
+    out = K.radix_argsort_u32(keys)
+    assert out.dtype == np.int32
+    np.testing.assert_array_equal(out, np.argsort(keys, kind="stable"))
 
 
 @pytest.mark.parametrize("n", [0, 1, K.KEYS_MIN_PER_CHUNK * 3 + 5])
