@@ -51,7 +51,7 @@ class _Frame:
 
     __slots__ = ("W", "H", "N", "ntx", "nty", "nw", "cam", "rows", "radii", "vis", "order", "perm", "tile_start", "ids",
                  "slots", "spans", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha", "T",
-                 "accz", "last", "flags", "n_evals", "sched_bwd", "wstart_bwd")
+                 "accz", "last", "flags", "evals", "n_evals")
 
     @property
     def n_isect(self) -> int:
@@ -116,9 +116,8 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
     evals = np.zeros(fr.ntx * fr.nty, np.int64)
     K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.spans, fr.rows, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
                  fr.alpha, fr.T, fr.accz, fr.last, fr.flags, evals)
+    fr.evals = evals  # per tile: the backward's schedule follows them (the list lengths do not)
     fr.n_evals = int(evals.sum())
-    # the backward's cost per tile follows the pairs the forward visited, not the list lengths
-    fr.sched_bwd, fr.wstart_bwd = K.make_schedule(evals, fr.nw)
 
 
 class _Project(torch.autograd.Function):
@@ -187,7 +186,10 @@ class _Composite(torch.autograd.Function):
         g_geom = new((N, 5), np.float32)
         g_col = new((ctx.ncol, 3), np.float32)
         if n:
-            K.raster_bwd(fr.sched_bwd, fr.wstart_bwd, fr.tile_start, fr.ids, fr.slots, fr.spans, fr.rows, W, H, fr.ntx,
+            # the backward's cost per tile follows the pairs the forward visited, not the list
+            # lengths; scheduled here, so that forward-only renders skip it
+            sched, wstart = K.make_schedule(fr.evals, fr.nw)
+            K.raster_bwd(sched, wstart, fr.tile_start, fr.ids, fr.slots, fr.spans, fr.rows, W, H, fr.ntx,
                          fr.bg, fr.T, fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis,
                          fr.colors_per_visible, g_xy, g_abs, g_geom, g_col)
         target = None if ctx.target is None else ctx.target()
