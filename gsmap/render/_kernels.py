@@ -48,6 +48,7 @@ from numba.core.extending import intrinsic
 
 from ._simd import (vabs, vexp2_int, vlanes, vload, vload3, vload_index, vmax, vmaxlane, vmin, vrint,
                     vselect, vsplat, vstore, vstore3, vstore_index, vsum, vsum8)
+from ._vector_width import wide_vectors
 
 F32 = np.float32
 ALPHA_THR = np.float32(1.0 / 255.0)
@@ -285,6 +286,7 @@ def project_nograd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H
     t0c, t1c, t2c = tcw[0], tcw[1], tcw[2]
     nblk = (n + BV - 1) // BV
     for blk in prange(nblk):
+        wide_vectors()  # the block loops 8 float64 lanes wide where the CPU has them
         sc = np.empty(NPP * BV, np.float64)
         rv = np.empty(10 * BV, np.float32)  # float32 row values per lane
         sp = np.empty(4 * BV, np.int32)  # pixel spans per lane
@@ -1194,6 +1196,7 @@ def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, out_flags, s
     the half rows its intersection's spans give (those its ellipse meets), less the half
     rows at either end where every pixel has finished (``alive`` [32] counts the
     compositing pixels of each half row); the per-pixel tests are the exact ones."""
+    wide_vectors()  # the pixel loop 16 lanes wide where the CPU has them (_vector_width)
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
