@@ -46,8 +46,9 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.core.extending import intrinsic
 
-from ._simd import (vabs, vexp2_int, vlanes, vload, vload3, vload_index, vmax, vmaxlane, vmin, vrint,
-                    vselect, vsplat, vstore, vstore3, vstore_index, vsum, vsum8)
+from ._simd import (vabs, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vload_index, vmax,
+                    vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore, vstore3, vstore_index,
+                    vsum, vsum8)
 from ._vector_width import wide_vectors
 
 F32 = np.float32
@@ -143,15 +144,16 @@ def exp2_unclamped(t):
 
 @njit(inline="always")
 def vexp2_clamped(t):
-    """exp2_unclamped on eight lanes (Vec8) of t clamped to [-126, 0], the same polynomial
+    """exp2_unclamped on the lanes (Vec8 or Vec16) of t clamped to [-126, 0], the same polynomial
     and exponent bits: finite in every lane (the backward's skipped lanes are dropped by
     selects, but a product with an infinite one would still make a NaN)."""
-    t = vmin(vmax(t, vsplat(T_LO)), vsplat(ZERO))
+    t = vmin(vmax(t, vsplat_like(T_LO, t)), vsplat_like(ZERO, t))
     r = vrint(t)
     x = t - r
     x2 = x * x
-    poly = ((vsplat(ONE) + vsplat(E1) * x)
-            + x2 * ((vsplat(E2) + vsplat(E3) * x) + x2 * ((vsplat(E4) + vsplat(E5) * x) + x2 * vsplat(E6))))
+    e0, e1, e2, e3 = vsplat_like(ONE, t), vsplat_like(E1, t), vsplat_like(E2, t), vsplat_like(E3, t)
+    e4, e5, e6 = vsplat_like(E4, t), vsplat_like(E5, t), vsplat_like(E6, t)
+    poly = (e0 + e1 * x) + x2 * ((e2 + e3 * x) + x2 * ((e4 + e5 * x) + x2 * e6))
     return poly * vexp2_int(r)
 
 
@@ -1379,7 +1381,11 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
            v_depth.reshape(npx), v_alpha.reshape(npx))
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
-        st = np.empty(NPB * TS * TS, np.float32)
+        # + 16: a two-row step at the last plane's last row reads (masked) past its end; zeros,
+        # so that the masked lanes stay finite (0 times them must be 0)
+        st = np.empty(NPB * TS * TS + 16, np.float32)
+        for q in range(16):
+            st[NPB * TS * TS + q] = ZERO
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
             _tile_bwd(tlist[j], tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_flags, g_abs, st, buf,
@@ -1483,16 +1489,19 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
               rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
     in front of each Gaussian is recovered by division, S accumulates the colour behind
-    it.  The pixel loop is written in eight-lane vectors (``Vec8``, one half row a step):
-    the per-Gaussian sums over pixels stay vectors over both halves' runs and are reduced
-    once per intersection (reassociated), eight of them by one transposing add tree into
-    their eight contiguous slots of the worker's buffer (``bflat`` is ``buf`` flat)."""
+    it.  The pixel loop is written in sixteen-lane vectors (``Vec16``: two consecutive half
+    rows a step, the second masked off when the run ends at the first; 1.12x against one
+    half row a step): the per-Gaussian sums over pixels stay vectors over both halves' runs
+    and are reduced once per intersection (reassociated), eight of them by one transposing
+    add tree into their eight contiguous slots of the worker's buffer (``bflat`` is ``buf``
+    flat)."""
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
     y0 = ty * TS
     x1 = min(x0 + TS, W)
     y1 = min(y0 + TS, H)
+    wide_vectors()  # Vec16 in 512-bit registers where the CPU has them (_vector_width)
     k0 = tile_start[t]
     # each half row's pixel state from the forward's outputs and the incoming gradients, and
     # the last Gaussian composited in it (tile-relative, -1: none)
@@ -1516,6 +1525,7 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
     mrel = -ONE
     for q in range(2 * TS):
         mrel = max(mrel, rowlast[q])
+    lrow = vlane_rows16()
     if mrel < ZERO:
         return
     kmax = k0 + np.int64(mrel)
@@ -1543,14 +1553,16 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
         B2 = rows[gi, P_B2]
         C2 = rows[gi, P_C2]
         lo = rows[gi, P_LO]
-        # the running sums stay vectors over both halves' runs (Vec8), reduced once below
-        z8 = vsplat(ZERO)
-        sx = sy = gA = gB = gC = go = gr = gg = gb = gz = amx = amy = z8
-        mxv, myv = vsplat(mx), vsplat(my)
-        A2v, B2v, C2v, lov = vsplat(A2), vsplat(B2), vsplat(C2), vsplat(lo)
-        kfv, one8, thr8, amax8, half8 = vsplat(kf), vsplat(ONE), vsplat(LOG2_ALPHA_THR), vsplat(ALPHA_MAX), vsplat(HALF)
-        crv, cgv, cbv, czv = vsplat(cr), vsplat(cg), vsplat(cb), vsplat(cz)
-        Av, Bv, Cv = vsplat(A), vsplat(B), vsplat(C)
+        # the running sums stay vectors over both halves' runs (Vec16: two half rows a step),
+        # reduced once below
+        z16 = vsplat16(ZERO)
+        sx = sy = gA = gB = gC = go = gr = gg = gb = gz = amx = amy = z16
+        mxv, myv = vsplat16(mx), vsplat16(my)
+        A2v, B2v, C2v, lov = vsplat16(A2), vsplat16(B2), vsplat16(C2), vsplat16(lo)
+        kfv, one16, thr16, amax16 = vsplat16(kf), vsplat16(ONE), vsplat16(LOG2_ALPHA_THR), vsplat16(ALPHA_MAX)
+        half16 = vsplat16(HALF)
+        crv, cgv, cbv, czv = vsplat16(cr), vsplat16(cg), vsplat16(cb), vsplat16(cz)
+        Av, Bv, Cv = vsplat16(A), vsplat16(B), vsplat16(C)
         sp = spans[k]
         hit = False
         for hh in range(2):
@@ -1565,43 +1577,46 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
             if ra1 < ra0:
                 continue
             hit = True
-            # one pass over the run, 8 pixels (one half row) a step: the pixel state steps back
-            # and the sums take this Gaussian's share
-            for r in range(ra0, ra1 + 1):
+            # one pass over the run, 16 pixels (two half rows) a step: the pixel state steps back
+            # and the sums take this Gaussian's share; the second half row of the last step may
+            # lie past the run (masked: its state is stored back unchanged, its sums get 0)
+            ra1v = vsplat16(ra1)
+            for r in range(ra0, ra1 + 1, 2):
                 p = np.uint64(128 * hh + 8 * r)
-                dx = mxv - vload(st, B_PX + p)
-                dy = myv - vload(st, B_PY + p)
+                dx = mxv - vload16(st, B_PX + p)
+                dy = myv - vload16(st, B_PY + p)
                 tn = A2v * dx * dx + C2v * dy * dy + B2v * dx * dy  # -log2(e) power
                 tl = tn + lov
                 araw = vexp2_clamped(tl)  # o exp(-power)
-                a = vmin(amax8, araw)
-                vf = (kfv <= vload(st, B_L + p)) & (tn <= z8) & (tl >= thr8)  # the forward's tests
-                ra = one8 / (one8 - a)
-                Tc = vload(st, B_T + p)
+                a = vmin(amax16, araw)
+                # the forward's tests, in the run's rows
+                vf = (vsplat16(r) + lrow <= ra1v) & (kfv <= vload16(st, B_L + p)) & (tn <= z16) & (tl >= thr16)
+                ra = one16 / (one16 - a)
+                Tc = vload16(st, B_T + p)
                 Tp = Tc * ra  # transmittance in front of this Gaussian
                 vstore(st, B_T + p, vselect(vf, Tp, Tc))
-                wv = vselect(vf, a * Tp, z8)
-                f0 = vload(st, B_F0 + p)
-                f1 = vload(st, B_F1 + p)
-                f2 = vload(st, B_F2 + p)
-                f3 = vload(st, B_F3 + p)
+                wv = vselect(vf, a * Tp, z16)
+                f0 = vload16(st, B_F0 + p)
+                f1 = vload16(st, B_F1 + p)
+                f2 = vload16(st, B_F2 + p)
+                f3 = vload16(st, B_F3 + p)
                 gr = gr + wv * f0
                 gg = gg + wv * f1
                 gb = gb + wv * f2
                 gz = gz + wv * f3
                 # dL/da = Tp (c . f) - SF / (1 - a)
                 d_col = crv * f0 + cgv * f1 + cbv * f2 + czv * f3
-                sf = vload(st, B_SF + p)
+                sf = vload16(st, B_SF + p)
                 va = Tp * d_col - ra * sf
                 vstore(st, B_SF + p, sf + wv * d_col)
-                vam = vselect(vf & (araw <= amax8), va, z8)  # no gradient through the clamp
-                vs = z8 - a * vam
+                vam = vselect(vf & (araw <= amax16), va, z16)  # no gradient through the clamp
+                vs = z16 - a * vam
                 go = go + araw * vam  # o dL/do: divided by o below
                 dxs = dx * vs
                 dys = dy * vs
-                gA = gA + half8 * dx * dxs
+                gA = gA + half16 * dx * dxs
                 gB = gB + dy * dxs
-                gC = gC + half8 * dy * dys
+                gC = gC + half16 * dy * dys
                 sx = sx + dxs  # dL/dmeans2d = conic . (sum dx vs, sum dy vs)
                 sy = sy + dys
                 if g_abs is not None:  # None: numba prunes the branch at compile time
@@ -1614,7 +1629,8 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
             buf[w, g, 1] += B * sum_x + C * sum_y
             # slots 2-9 (conic A B C, opacity, z, r g b) in one vector: their eight sums at once
             q = np.uint64((w * buf.shape[1] + g) * NG + 2)
-            vstore(bflat, q, vload(bflat, q) + vsum8(gA, gB, gC, go * vsplat(ONE / o), gz, gr, gg, gb))
+            vstore(bflat, q, vload(bflat, q) + vsum8(vfold(gA), vfold(gB), vfold(gC), vfold(go) * vsplat(ONE / o),
+                                                     vfold(gz), vfold(gr), vfold(gg), vfold(gb)))
             if g_abs is not None:
                 buf[w, g, 10] += vsum(amx)
                 buf[w, g, 11] += vsum(amy)

@@ -1,22 +1,25 @@
-"""Eight float32 lanes as a numba value: the compositing kernels' hand-vectorised loops.
+"""Float32 lane vectors as numba values: the compositing kernels' hand-vectorised loops.
 
 numba's loop vectoriser turns each loop over a run of pixels into its own vector loop and
 reduces every running sum at the loop's end.  The backward keeps ten such sums per
-intersection, over one or two half-tile runs of 1-16 vectors, so a fifth of its time went
+intersection, over one or two half-tile runs of 1-16 rows, so a fifth of its time went
 to those reductions and to choosing between the vectoriser's loop versions (bench notes in
-docs/benchmarks.md).  With ``Vec8`` a kernel holds the sums as vectors across both runs
-and reduces them once per intersection.
+docs/benchmarks.md).  With ``Vec16`` (two consecutive half rows of a tile half, 16 pixels, a
+step; since session 14, before that ``Vec8``, one half row) a kernel holds the sums as
+vectors across both runs and reduces them once per intersection.
 
 The compositing kernels also move their tiles' pixel state to and from the images with
-them, a half row of eight pixels at a time: ``vstore3``/``vload3`` for the interleaved
+``Vec8``, a half row of eight pixels at a time: ``vstore3``/``vload3`` for the interleaved
 [H,W,3] channels, ``vstore_index``/``vload_index`` for the int32 last-Gaussian image (scalar
 stores at numba's signed indices cost a fifth of the forward kernel).
 
-``Vec8`` values come from ``vload``/``vsplat``; ``+ - * /`` act on two of them, comparisons
-give a ``Mask8`` (``&`` combines masks), ``vselect(mask, a, b)`` picks per lane.  Arithmetic
-carries LLVM's reassoc/contract/nsz flags (as the scalar kernels' fastmath), so products and
-sums fuse into FMAs.  Loads and stores are unaligned (the scratch planes are 4-byte aligned
-arrays) and unchecked: ``arr[off:off+8]`` must lie inside the array.
+``Vec8``/``Vec16`` values come from ``vload``/``vload16``, ``vsplat``/``vsplat16`` or
+``vsplat_like``; ``+ - * /`` act on two of one width, comparisons give a ``Mask8``/``Mask16``
+(``&`` combines masks), ``vselect(mask, a, b)`` picks per lane; ``vfold`` adds a Vec16's two
+halves into a Vec8.  Arithmetic carries LLVM's reassoc/contract/nsz flags (as the scalar
+kernels' fastmath), so products and sums fuse into FMAs.  Loads and stores are unaligned
+(the scratch planes are 4-byte aligned arrays) and unchecked: ``arr[off:off+n]`` must lie
+inside the array.
 """
 
 from __future__ import annotations
@@ -30,54 +33,69 @@ from numba.extending import intrinsic, models, overload, register_model
 _F32 = ir.FloatType()
 _I32 = ir.IntType(32)
 _V8 = ir.VectorType(_F32, 8)
-_M8 = ir.VectorType(ir.IntType(1), 8)
 _VI8 = ir.VectorType(_I32, 8)
 _FAST = ("reassoc", "contract", "nsz")
 
 
-class Vec8Type(types.Type):
-    def __init__(self):
-        super().__init__(name="Vec8")
+def _vt(n):
+    return ir.VectorType(_F32, n)
 
 
-class Mask8Type(types.Type):
-    def __init__(self):
-        super().__init__(name="Mask8")
+def _vit(n):
+    return ir.VectorType(_I32, n)
 
 
-vec8 = Vec8Type()
-mask8 = Mask8Type()
+class VecType(types.Type):
+    """n float32 lanes (8: Vec8, a half row; 16: Vec16, two half rows of a tile half)."""
+
+    def __init__(self, n):
+        self.n = n
+        super().__init__(name=f"Vec{n}")
 
 
-@register_model(Vec8Type)
-class _Vec8Model(models.DataModel):
-    """An LLVM <8 x float> in registers and local variables; in memory that numba manages
-    (list items, heap tuples) a [8 x float], 4-byte aligned like any float32 array: stored
-    there as the vector itself, at its natural 32-byte alignment, it crashed the process
-    whenever that memory was not so aligned."""
+class MaskType(types.Type):
+    def __init__(self, n):
+        self.n = n
+        super().__init__(name=f"Mask{n}")
 
-    _data = ir.ArrayType(_F32, 8)
+
+vec8, vec16 = VecType(8), VecType(16)
+mask8, mask16 = MaskType(8), MaskType(16)
+
+
+@register_model(VecType)
+class _VecModel(models.DataModel):
+    """An LLVM <n x float> in registers and local variables; in memory that numba manages
+    (list items, heap tuples) a [n x float], 4-byte aligned like any float32 array: stored
+    there as the vector itself, at its natural alignment, it crashed the process whenever
+    that memory was not so aligned."""
+
+    def __init__(self, dmm, fe_type):
+        super().__init__(dmm, fe_type)
+        self._n = fe_type.n
+        self._vec = _vt(self._n)
+        self._data = ir.ArrayType(_F32, self._n)
 
     def get_value_type(self):
-        return _V8
+        return self._vec
 
     def get_data_type(self):
         return self._data
 
     def as_data(self, builder, value):
         arr = ir.Constant(self._data, ir.Undefined)
-        for i in range(8):
+        for i in range(self._n):
             arr = builder.insert_value(arr, builder.extract_element(value, _I32(i)), i)
         return arr
 
     def from_data(self, builder, value):
-        vec = ir.Constant(_V8, ir.Undefined)
-        for i in range(8):
+        vec = ir.Constant(self._vec, ir.Undefined)
+        for i in range(self._n):
             vec = builder.insert_element(vec, builder.extract_value(value, i), _I32(i))
         return vec
 
     def load_from_data_pointer(self, builder, ptr, align=None):
-        return builder.load(builder.bitcast(ptr, _V8.as_pointer()), align=4)
+        return builder.load(builder.bitcast(ptr, self._vec.as_pointer()), align=4)
 
     def as_argument(self, builder, value):
         return value
@@ -92,10 +110,10 @@ class _Vec8Model(models.DataModel):
         return value
 
 
-@register_model(Mask8Type)
-class _Mask8Model(models.PrimitiveModel):
+@register_model(MaskType)
+class _MaskModel(models.PrimitiveModel):
     def __init__(self, dmm, fe_type):
-        super().__init__(dmm, fe_type, _M8)
+        super().__init__(dmm, fe_type, ir.VectorType(ir.IntType(1), fe_type.n))
 
 
 def _lane_pointer(context, builder, aryty, ary, off, vtype=_V8):
@@ -111,47 +129,71 @@ def _splat_i32(context, builder, x, xtype):
                                   ir.Constant(_VI8, ir.Undefined), ir.Constant(_VI8, [0] * 8))
 
 
-@intrinsic
-def vload(typingctx, arr, off):
-    """arr[off:off+8] of a 1D float32 array."""
-    if isinstance(arr, types.Array) and arr.dtype == types.float32 and isinstance(off, types.Integer):
-        def codegen(context, builder, sig, args):
-            return builder.load(_lane_pointer(context, builder, sig.args[0], args[0], args[1]), align=4)
-        return vec8(arr, off), codegen
-    return None
+def _vload(n):
+    def typer(typingctx, arr, off):
+        if isinstance(arr, types.Array) and arr.dtype == types.float32 and isinstance(off, types.Integer):
+            def codegen(context, builder, sig, args):
+                return builder.load(_lane_pointer(context, builder, sig.args[0], args[0], args[1], _vt(n)), align=4)
+            return VecType(n)(arr, off), codegen
+        return None
+    typer.__doc__ = f"arr[off:off+{n}] of a 1D float32 array."
+    return intrinsic(typer)
+
+
+vload, vload16 = _vload(8), _vload(16)
 
 
 @intrinsic
 def vstore(typingctx, arr, off, v):
-    """arr[off:off+8] = v."""
-    if isinstance(arr, types.Array) and arr.dtype == types.float32 and isinstance(off, types.Integer) and v == vec8:
+    """arr[off:off+n] = v (n lanes)."""
+    if isinstance(arr, types.Array) and arr.dtype == types.float32 and isinstance(off, types.Integer) and \
+            isinstance(v, VecType):
         def codegen(context, builder, sig, args):
-            builder.store(args[2], _lane_pointer(context, builder, sig.args[0], args[0], args[1]), align=4)
+            builder.store(args[2], _lane_pointer(context, builder, sig.args[0], args[0], args[1], _vt(v.n)), align=4)
             return context.get_dummy_value()
         return types.void(arr, off, v), codegen
     return None
 
 
+def _splat(context, builder, x, xtype, n):
+    s = context.cast(builder, x, xtype, types.float32)
+    v = builder.insert_element(ir.Constant(_vt(n), ir.Undefined), s, _I32(0))
+    return builder.shuffle_vector(v, ir.Constant(_vt(n), ir.Undefined), ir.Constant(_vit(n), [0] * n))
+
+
+def _vsplat(n):
+    def typer(typingctx, x):
+        if isinstance(x, (types.Float, types.Integer)):
+            def codegen(context, builder, sig, args):
+                return _splat(context, builder, args[0], sig.args[0], n)
+            return VecType(n)(x), codegen
+        return None
+    typer.__doc__ = f"{n} lanes of the scalar x (converted to float32)."
+    return intrinsic(typer)
+
+
+vsplat, vsplat16 = _vsplat(8), _vsplat(16)
+
+
 @intrinsic
-def vsplat(typingctx, x):
-    """Eight lanes of the scalar x (converted to float32)."""
-    if isinstance(x, (types.Float, types.Integer)):
+def vsplat_like(typingctx, x, like):
+    """The scalar x in as many lanes as the vector like."""
+    if isinstance(x, (types.Float, types.Integer)) and isinstance(like, VecType):
         def codegen(context, builder, sig, args):
-            s = context.cast(builder, args[0], sig.args[0], types.float32)
-            v = builder.insert_element(ir.Constant(_V8, ir.Undefined), s, _I32(0))
-            return builder.shuffle_vector(v, ir.Constant(_V8, ir.Undefined), ir.Constant(_VI8, [0] * 8))
-        return vec8(x), codegen
+            return _splat(context, builder, args[0], sig.args[0], like.n)
+        return like(x, like), codegen
     return None
 
 
-def _vv_intrinsic(build, operand=None, result=None):
-    """An intrinsic of two operands of the type ``operand`` (default Vec8) giving ``result``
-    (default Vec8); build(builder, x, y) makes its IR."""
+def _vv_intrinsic(build, operand=VecType, result=None):
+    """An intrinsic of two operands of one type of the class ``operand`` (VecType or
+    MaskType, any lane count) giving the same type, or the lane count's ``result`` class;
+    build(builder, x, y) makes its IR."""
     def typer(typingctx, a, b):
-        if a == (operand or vec8) and b == (operand or vec8):
+        if isinstance(a, operand) and a == b:
             def codegen(context, builder, sig, args):
                 return build(builder, args[0], args[1])
-            return (result or vec8)(a, b), codegen
+            return (a if result is None else result(a.n))(a, b), codegen
         return None
     return intrinsic(typer)
 
@@ -166,56 +208,79 @@ vmax = _vv_intrinsic(lambda b, x, y: b.select(b.fcmp_ordered(">", x, y), x, y))
 vmax.__doc__ = "Lane-wise max (x where x > y, else y)."
 
 
-_mand = _vv_intrinsic(lambda b, x, y: b.and_(x, y), operand=mask8, result=mask8)
+_mand = _vv_intrinsic(lambda b, x, y: b.and_(x, y), operand=MaskType)
 
 
 @intrinsic
 def vselect(typingctx, m, a, b):
     """a where the mask is set, else b."""
-    if m == mask8 and a == vec8 and b == vec8:
+    if isinstance(a, VecType) and a == b and m == MaskType(a.n):
         def codegen(context, builder, sig, args):
             return builder.select(args[0], args[1], args[2])
-        return vec8(m, a, b), codegen
+        return a(m, a, b), codegen
     return None
 
 
 def _unary(fname, doc):
+    """An intrinsic calling the LLVM vector intrinsic fname (a template of the lane count n)."""
     def typer(typingctx, a):
-        if a == vec8:
+        if isinstance(a, VecType):
             def codegen(context, builder, sig, args):
-                fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_V8, [_V8]), fname)
+                vt = _vt(a.n)
+                fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vt, [vt]), fname.format(n=a.n))
                 return builder.call(fn, [args[0]])
-            return vec8(a), codegen
+            return a(a), codegen
         return None
     typer.__doc__ = doc
     return intrinsic(typer)
 
 
-vrint = _unary("llvm.rint.v8f32", "Lane-wise round to nearest even.")
-vabs = _unary("llvm.fabs.v8f32", "Lane-wise |x|.")
+vrint = _unary("llvm.rint.v{n}f32", "Lane-wise round to nearest even.")
+vabs = _unary("llvm.fabs.v{n}f32", "Lane-wise |x|.")
 
 
 @intrinsic
 def vexp2_int(typingctx, r):
     """2^r per lane for integral r in [-126, 127] (exponent bits)."""
-    if r == vec8:
+    if isinstance(r, VecType):
         def codegen(context, builder, sig, args):
-            e = builder.add(builder.fptosi(args[0], _VI8), ir.Constant(_VI8, [127] * 8))
-            return builder.bitcast(builder.shl(e, ir.Constant(_VI8, [23] * 8)), _V8)
-        return vec8(r), codegen
+            n = r.n
+            e = builder.add(builder.fptosi(args[0], _vit(n)), ir.Constant(_vit(n), [127] * n))
+            return builder.bitcast(builder.shl(e, ir.Constant(_vit(n), [23] * n)), _vt(n))
+        return r(r), codegen
     return None
 
 
 @intrinsic
 def vsum(typingctx, a):
-    """The sum of the eight lanes (reassociated) as a float32."""
-    if a == vec8:
+    """The sum of the lanes (reassociated) as a float32."""
+    if isinstance(a, VecType):
         def codegen(context, builder, sig, args):
-            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_F32, [_F32, _V8]),
-                                                "llvm.vector.reduce.fadd.v8f32")
+            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_F32, [_F32, _vt(a.n)]),
+                                                f"llvm.vector.reduce.fadd.v{a.n}f32")
             return builder.call(fn, [ir.Constant(_F32, 0.0), args[0]], fastmath=_FAST)
         return types.float32(a), codegen
     return None
+
+
+@intrinsic
+def vfold(typingctx, a):
+    """Vec16 -> Vec8: lane j + lane j + 8 (the sums of a tile half's two rows)."""
+    if a == vec16:
+        def codegen(context, builder, sig, args):
+            lo = builder.shuffle_vector(args[0], args[0], ir.Constant(_VI8, list(range(8))))
+            hi = builder.shuffle_vector(args[0], args[0], ir.Constant(_VI8, list(range(8, 16))))
+            return builder.fadd(lo, hi, flags=_FAST)
+        return vec8(a), codegen
+    return None
+
+
+@intrinsic
+def vlane_rows16(typingctx):
+    """0 in lanes 0-7, 1 in lanes 8-15: which of the two half rows of a Vec16 a lane is in."""
+    def codegen(context, builder, sig, args):
+        return ir.Constant(_vt(16), [0.0] * 8 + [1.0] * 8)
+    return vec16(), codegen
 
 
 @intrinsic
@@ -337,8 +402,11 @@ def _overload_binary(op, impl, lhs, rhs):
         return None
 
 
-for _op, _impl in ((operator.add, _vadd), (operator.sub, _vsub), (operator.mul, _vmul), (operator.truediv, _vdiv)):
-    _overload_binary(_op, _impl, vec8, vec8)
-for _op, _cmp in ((operator.lt, "<"), (operator.le, "<="), (operator.gt, ">"), (operator.ge, ">=")):
-    _overload_binary(_op, _vv_intrinsic(lambda b, x, y, _c=_cmp: b.fcmp_ordered(_c, x, y), result=mask8), vec8, vec8)
-_overload_binary(operator.and_, _mand, mask8, mask8)
+for _v, _m in ((vec8, mask8), (vec16, mask16)):
+    for _op, _impl in ((operator.add, _vadd), (operator.sub, _vsub), (operator.mul, _vmul),
+                       (operator.truediv, _vdiv)):
+        _overload_binary(_op, _impl, _v, _v)
+    for _op, _cmp in ((operator.lt, "<"), (operator.le, "<="), (operator.gt, ">"), (operator.ge, ">=")):
+        _overload_binary(_op, _vv_intrinsic(lambda b, x, y, _c=_cmp: b.fcmp_ordered(_c, x, y), result=MaskType),
+                         _v, _v)
+    _overload_binary(operator.and_, _mand, _m, _m)

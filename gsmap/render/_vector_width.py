@@ -10,8 +10,9 @@ before (bit for bit: no reassociation changes in those loops).
 
 Measured on the benchmark VM (CPU features of an Intel Xeon with AVX-512 FP16 and AMX,
 reported to LLVM as "rocketlake"; the kernels alone on the captured inputs of a 50k/621x188
-step): the forward compositing 1.10x, the projection 1.15x; the binning 1.02x and the
-projection's VJP 1.03x (not applied: within the noise).  Only where the target has
+step): the forward compositing 1.10x, the projection 1.15x, the backward compositing's
+Vec16 loop 1.04-1.06x on top of its 1.12x from two half rows a step; the binning 1.02x and
+the projection's VJP 1.03x (not applied: within the noise).  Only where the target has
 AVX-512F and VBMI2 (Ice Lake and later, Zen 4 and later); on the first AVX-512 parts
 (Skylake-SP, Cascade Lake), where the clock penalty is real, and on CPUs without AVX-512 the
 call does nothing.  The decision comes from the target's CPU features, which numba's cache

@@ -1,39 +1,45 @@
-"""The eight-lane vectors of the compositing backward (gsmap/render/_simd.py) against numpy."""
+"""The eight- and sixteen-lane vectors of the compositing kernels (gsmap/render/_simd.py) against numpy."""
 
 import numba
 import numpy as np
 import pytest
 
 from gsmap.render import _kernels as K
-from gsmap.render._simd import (vabs, vexp2_int, vlanes, vload, vload3, vload_index, vmax, vmaxlane, vmin, vrint, vselect,
-                                vsplat, vstore, vstore3, vstore_index, vsum, vsum8)
+from gsmap.render._simd import (vabs, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vload_index,
+                                vmax, vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore, vstore3,
+                                vstore_index, vsum, vsum8)
 
 
-@numba.njit
-def _lanewise(x, y, out):  # out [10, 8]: one row per operation, on the 8 lanes at x[3:11], y[3:11]
-    a = vload(x, 3)  # unaligned
-    b = vload(y, 3)
-    vstore(out, 0, a + b)
-    vstore(out, 8, a - b)
-    vstore(out, 16, a * b)
-    vstore(out, 24, a / b)
-    vstore(out, 32, vmin(a, b))
-    vstore(out, 40, vmax(a, b))
-    vstore(out, 48, vselect((a < b) & (b >= vsplat(0.0)), a, b))
-    vstore(out, 56, vselect((a <= b) & (a > vsplat(-1.0)), vabs(a), vsplat(7)))
-    vstore(out, 64, vrint(a * vsplat(np.float32(3.0))))
-    vstore(out, 72, vexp2_int(vrint(b * vsplat(np.float32(40.0)))))
+def _lanewise_kernel(load, splat, n):
+    @numba.njit
+    def lanewise(x, y, out):  # out [11, n]: one row per operation, on the n lanes at x[3:3+n], y[3:3+n]
+        a = load(x, 3)  # unaligned
+        b = load(y, 3)
+        vstore(out, 0, a + b)
+        vstore(out, n, a - b)
+        vstore(out, 2 * n, a * b)
+        vstore(out, 3 * n, a / b)
+        vstore(out, 4 * n, vmin(a, b))
+        vstore(out, 5 * n, vmax(a, b))
+        vstore(out, 6 * n, vselect((a < b) & (b >= splat(0.0)), a, b))
+        vstore(out, 7 * n, vselect((a <= b) & (a > splat(-1.0)), vabs(a), splat(7)))
+        vstore(out, 8 * n, vrint(a * splat(np.float32(3.0))))
+        vstore(out, 9 * n, vexp2_int(vrint(b * splat(np.float32(40.0)))))
+        vstore(out, 10 * n, vsplat_like(np.float32(2.5), a) - b)
+    return lanewise
 
 
-def test_lanewise_operations_match_numpy():
+@pytest.mark.parametrize("n", [8, 16])
+def test_lanewise_operations_match_numpy(n):
+    load, splat = (vload, vsplat) if n == 8 else (vload16, vsplat16)
     rng = np.random.default_rng(0)
-    x = rng.uniform(-2, 2, 16).astype(np.float32)
-    y = rng.uniform(-2, 2, 16).astype(np.float32)
+    x = rng.uniform(-2, 2, 24).astype(np.float32)
+    y = rng.uniform(-2, 2, 24).astype(np.float32)
     y[5] = x[5]  # a tie: <= and >= hold, < does not
-    out = np.zeros(80, np.float32)
-    _lanewise(x, y, out)
-    a, b = x[3:11], y[3:11]
-    rows = out.reshape(10, 8)
+    out = np.zeros(11 * n, np.float32)
+    _lanewise_kernel(load, splat, n)(x, y, out)
+    a, b = x[3:3 + n], y[3:3 + n]
+    rows = out.reshape(11, n)
     np.testing.assert_array_equal(rows[0], a + b)
     np.testing.assert_array_equal(rows[1], a - b)
     np.testing.assert_array_equal(rows[2], a * b)
@@ -44,6 +50,30 @@ def test_lanewise_operations_match_numpy():
     np.testing.assert_array_equal(rows[7], np.where((a <= b) & (a > -1), np.abs(a), 7))
     np.testing.assert_array_equal(rows[8], np.rint(a * np.float32(3.0)))
     np.testing.assert_array_equal(rows[9], np.exp2(np.rint(b * np.float32(40.0))).astype(np.float32))
+    np.testing.assert_array_equal(rows[10], np.float32(2.5) - b)
+
+
+@numba.njit
+def _sixteen(x, out):
+    v = vload16(x, 1)
+    vstore(out, 0, vfold(v))  # lanes j + j + 8
+    vstore(out, 8, vlane_rows16())
+    out[24] = vsum(v)
+    vstore(out, 32, K.vexp2_clamped(v * vsplat16(np.float32(-20.0))))
+    vstore(out, 48, K.vexp2_clamped(vload(x, 1) * vsplat(np.float32(-20.0))))
+    vstore(out, 56, K.vexp2_clamped(vload(x, 9) * vsplat(np.float32(-20.0))))
+
+
+def test_sixteen_lanes_fold_rows_sum_and_exp2_as_eight():
+    x = np.random.default_rng(3).uniform(-1, 8, 20).astype(np.float32)
+    out = np.zeros(64, np.float32)
+    _sixteen(x, out)
+    v = x[1:17]
+    np.testing.assert_allclose(out[:8], v[:8] + v[8:], rtol=1e-6)
+    np.testing.assert_array_equal(out[8:24], [0.0] * 8 + [1.0] * 8)
+    np.testing.assert_allclose(out[24], v.astype(np.float64).sum(), rtol=1e-5)
+    np.testing.assert_array_equal(out[32:48], out[48:64])  # the same polynomial in 16 lanes as in 8
+    np.testing.assert_allclose(out[32:48], np.exp2(np.clip(v * np.float32(-20.0), -126, 0)), rtol=2e-7)
 
 
 @numba.njit
