@@ -669,7 +669,7 @@ def project_bwd(means, quats, scales, opac_in, Rcw, tcw, fx, fy, cx, cy, W, H, a
 # --------------------------------------------------------------------------- binning
 
 
-RADIX_MAX_BITS = 13  # widest digit: 8192 buckets (64 KiB of counts per chunk, L2-resident)
+RADIX_MAX_BITS = 13  # widest digit: 8192 buckets (32 KiB of int32 counts per chunk, L1-resident)
 SORT_MIN_PER_CHUNK = 65536  # fewer keys per worker sort faster in one chunk, with no parallel regions
 
 
@@ -1381,10 +1381,10 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
            v_depth.reshape(npx), v_alpha.reshape(npx))
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
-        # + 16: a two-row step at the last plane's last row reads (masked) past its end; zeros,
-        # so that the masked lanes stay finite (0 times them must be 0)
-        st = np.empty(NPB * TS * TS + 16, np.float32)
-        for q in range(16):
+        # zeros past the last plane: a two-row step there reads (masked) lanes that must stay
+        # finite (0 times them must be 0)
+        st = np.empty(NPB * TS * TS + ST_PAD, np.float32)
+        for q in range(ST_PAD):
             st[NPB * TS * TS + q] = ZERO
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
@@ -1414,6 +1414,7 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
         g_col[ci, 2] = buf[0, k, 9]
 
 
+ST_PAD = 16  # floats after the backward's scratch planes (a Vec16 step's second half row at the last row)
 NPB = 9  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y.  SF = S . dL/dfeat
 #   - T_final dL/dalpha, S the colour and depth composited behind the current Gaussian: dL/dfeat is fixed
 #   per pixel, so the dot product is accumulated instead of S's four channels
@@ -1495,13 +1496,13 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
     and are reduced once per intersection (reassociated), eight of them by one transposing
     add tree into their eight contiguous slots of the worker's buffer (``bflat`` is ``buf``
     flat)."""
+    wide_vectors()  # Vec16 in 512-bit registers where the CPU has them (_vector_width)
     ty = t // ntx
     tx = t - ty * ntx
     x0 = tx * TS
     y0 = ty * TS
     x1 = min(x0 + TS, W)
     y1 = min(y0 + TS, H)
-    wide_vectors()  # Vec16 in 512-bit registers where the CPU has them (_vector_width)
     k0 = tile_start[t]
     # each half row's pixel state from the forward's outputs and the incoming gradients, and
     # the last Gaussian composited in it (tile-relative, -1: none)

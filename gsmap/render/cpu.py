@@ -51,11 +51,16 @@ class _Frame:
 
     __slots__ = ("W", "H", "N", "ntx", "nty", "nw", "cam", "rows", "radii", "vis", "order", "perm", "tile_start", "ids",
                  "slots", "spans", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha", "T",
-                 "accz", "last", "flags", "evals", "n_evals")
+                 "accz", "last", "flags", "evals")
 
     @property
     def n_isect(self) -> int:
         return int(self.tile_start[-1])
+
+    @property
+    def n_evals(self) -> int:
+        """(Gaussian, pixel) pairs the forward visited."""
+        return int(self.evals.sum())
 
 
 def _project(means, quats, scales, opac, colors, cam_args, near, far, N) -> _Frame:
@@ -117,7 +122,6 @@ def _composite(fr: _Frame, bg: np.ndarray) -> None:
     K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.spans, fr.rows, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
                  fr.alpha, fr.T, fr.accz, fr.last, fr.flags, evals)
     fr.evals = evals  # per tile: the backward's schedule follows them (the list lengths do not)
-    fr.n_evals = int(evals.sum())
 
 
 class _Project(torch.autograd.Function):
