@@ -15,10 +15,46 @@ ones from numpy, whose own allocation is faster than a call into numba (0.2 vs 5
 
 from __future__ import annotations
 
+import ctypes
+import os
+import sys
+
 import numpy as np
 from numba import njit
 
 HUGEPAGE_ADVICE_BYTES = 1 << 22  # numpy advises huge pages from this size on
+
+# glibc's malloc, left to itself, hands the top of its heap back to the kernel once more than
+# twice its (dynamic) mmap threshold lies free there, and serves blocks over that threshold with
+# mmaps of their own, unmapped on free: a process that allocates and frees the same few MiB
+# again and again (a training step: the renderer's per-call arrays, torch's tensors of the loss)
+# faults their pages in again each time.  The 50k step at 621x188 faulted 330-1450 pages per
+# step (about 1 us each on the benchmark VM); with the thresholds below, 0-20, and ran 1.1-1.15x
+# faster (docs/benchmarks.md, "Renderer", session 15).  The price: up to TRIM_THRESHOLD_BYTES of
+# freed heap stays with the process.
+TRIM_THRESHOLD_BYTES = 256 << 20
+MMAP_THRESHOLD_BYTES = 32 << 20  # glibc's largest; bigger blocks still get mmaps of their own
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameters (malloc.h)
+OPT_OUT_ENV = "GSMAP_KEEP_FREED_MEMORY"
+_USER_SETTINGS = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "GLIBC_TUNABLES")
+
+
+def keep_freed_memory() -> bool:
+    """Raise glibc malloc's trim and mmap thresholds for this process (mallopt), unless the
+    user set malloc's tunables, or GSMAP_KEEP_FREED_MEMORY=0, or the C library is not glibc.
+    Returns whether they were set."""
+    if not sys.platform.startswith("linux") or os.environ.get(OPT_OUT_ENV, "1") == "0":
+        return False
+    if any(k in os.environ for k in _USER_SETTINGS):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # musl and others
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) & bool(mallopt(_M_TRIM_THRESHOLD,
+                                                                                TRIM_THRESHOLD_BYTES))
 
 
 @njit(cache=True, nogil=True)

@@ -39,6 +39,8 @@ from . import _kernels as K
 from .sh import gaussian_rgb
 from .types import TILE_SIZE, Camera, Gaussians, Render, infer_sh_degree
 
+A.keep_freed_memory()  # every call's arrays (and the caller's torch tensors) reuse pages: _alloc
+
 
 def _f32(t: Tensor) -> np.ndarray:
     """float32 C-contiguous numpy view of a CPU tensor (a copy only when needed)."""
@@ -155,10 +157,13 @@ class _Project(torch.autograd.Function):
             v_g = A.zeros((N, 5), np.float32) if v_geom is None else _f32(v_geom)
             K.project_bwd(means, quats, scales, opac, R64, t64, fx, fy, cx, cy, W, H, aa, fr.vis, v_xy, v_g,
                           g_m, g_q, g_s, g_o, g_pose)
-        s = g_pose.sum(0)
-        gT = torch.zeros(4, 4, dtype=torch.float32)
-        gT[:3, :3] = torch.from_numpy(s[:9].reshape(3, 3))
-        gT[:3, 3] = torch.from_numpy(s[9:])
+        gT = None
+        if ctx.needs_input_grad[4]:  # the pose: d/dR row-major, then d/dt, in [4,4] (numpy: no torch indexing)
+            s = g_pose.sum(0)
+            g = np.zeros((4, 4), np.float32)
+            g[:3, :3] = s[:9].reshape(3, 3)
+            g[:3, 3] = s[9:]
+            gT = torch.from_numpy(g)
         f = torch.from_numpy
         return f(g_m), f(g_q), f(g_s), f(g_o), gT, None
 

@@ -72,3 +72,60 @@ def test_big_arrays_carry_no_huge_page_advice():
     assert small_from_numpy == 1  # numpy's own allocation below the threshold
     if np._core.multiarray._get_madvise_hugepage() and Path("/sys/kernel/mm/transparent_hugepage/enabled").exists():
         assert numpy_big == 1  # the check itself sees advice where there is some
+
+
+
+_REUSE_CHECK = """
+import resource, sys
+sys.path[:0] = {paths!r}
+import numpy as np
+import gsmap.render.cpu  # noqa: F401  (sets malloc's thresholds unless told not to)
+from gsmap.render import _alloc as A
+
+def faults_touching(nbytes):
+    a = np.empty(nbytes, np.uint8)
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    a[::4096] = 1
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+
+faults_touching(REUSE_BYTES := 3 << 20)  # allocated, touched, freed (below numpy's huge-page advice)
+print(faults_touching(REUSE_BYTES), A.keep_freed_memory())
+"""
+REUSE_PAGES = (3 << 20) // 4096
+
+
+def _reuse_run(env_extra: dict) -> tuple[int, bool]:
+    """(page faults touching a 3 MiB block allocated after one of the same size was freed,
+    whether keep_freed_memory() sets the thresholds) in a fresh process."""
+    import os
+    paths = [str(Path(A.__file__).resolve().parents[2])]
+    env = {k: v for k, v in os.environ.items() if k not in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_",
+                                                           "GLIBC_TUNABLES", A.OPT_OUT_ENV)}
+    env.update(env_extra)
+    out = subprocess.run([sys.executable, "-c", _REUSE_CHECK.format(paths=paths)], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    faults, set_here = out.stdout.split()
+    return int(faults), set_here == "True"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_freed_memory_is_reused_without_faulting_it_in_again():
+    """With the cpu backend loaded, a block freed and asked for again comes back with its pages
+    in place (the renderer's per-call arrays, a training loop's tensors)."""
+    faults, set_here = _reuse_run({})
+    assert set_here
+    assert faults < REUSE_PAGES // 10, faults
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_a_users_malloc_settings_are_kept():
+    """malloc's own environment wins: mmaps from 128 KiB on, so each block faults in afresh."""
+    faults, set_here = _reuse_run({"MALLOC_TRIM_THRESHOLD_": "131072", "MALLOC_MMAP_THRESHOLD_": "131072"})
+    assert not set_here
+    assert faults > REUSE_PAGES * 9 // 10, faults
+
+
+def test_keeping_freed_memory_can_be_turned_off(monkeypatch):
+    monkeypatch.setenv(A.OPT_OUT_ENV, "0")
+    assert not A.keep_freed_memory()
