@@ -9,10 +9,13 @@ the 50k fwd+bwd step at 621x188 (bench/render.py's baseline configuration), the 
 forward at 1242x375 and fwd+bwd at 621x188, the 50k forward at 621x188, the step's loss
 alone (torch ops only), and a few runs of the PyTorch tile baseline at 50k (8 tiles per
 chunk).  Then, per setting, two processes step the 50k fwd+bwd at once: a spinning idle
-worker keeps a core from the other process.
+worker keeps a core from the other process.  The spin_5k_glibc_malloc setting turns off the cpu
+backend's malloc thresholds (gsmap/render/_alloc.py): each child is a fresh process, whose glibc
+has not yet raised its own.
 
     python bench/render_omp.py              # prints JSON, saves bench/results/render_omp.json
     python bench/render_omp.py --quick      # small scenes, 2 rounds, not saved unless --out
+    python bench/render_omp.py --settings spin_5k_glibc_malloc,spin_5k --out bench/results/X.json
 """
 
 from __future__ import annotations
@@ -38,6 +41,9 @@ SETTINGS = {  # name -> environment of the child processes
     "spin_100k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "100000"},
     "spin_300k": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "300000"},  # libgomp's own when no policy is set
     "active": {"OMP_WAIT_POLICY": "ACTIVE", "GOMP_SPINCOUNT": "INFINITE"},
+    # glibc's own malloc thresholds instead of the cpu backend's (gsmap/render/_alloc.py,
+    # keep_freed_memory; session 15): freed blocks go back to the kernel and fault in again
+    "spin_5k_glibc_malloc": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "5000", "GSMAP_KEEP_FREED_MEMORY": "0"},
 }
 
 # What both kinds of child process start with (the environment is set already, so gsmap's
@@ -135,39 +141,47 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=None, help="processes per setting, alternating (default 4)")
     ap.add_argument("--quick", action="store_true", help="small scenes, 2 rounds; not saved unless --out")
     ap.add_argument("--out", type=Path, default=None, help="where to save (default bench/results/render_omp.json)")
+    ap.add_argument("--settings", default=",".join(SETTINGS),
+                    help="comma-separated settings to measure, the first the reference (default: all)")
     args = ap.parse_args(argv)
     q = args.quick
     rounds = args.rounds or (2 if q else 4)
     n_small, n_big = (10_000, 30_000) if q else (50_000, 300_000)
     reps, baseline = (3, 1) if q else (10, 3)
 
+    settings = args.settings.split(",")
+    unknown = [s for s in settings if s not in SETTINGS]
+    if unknown:
+        ap.error(f"unknown settings {unknown}; known: {', '.join(SETTINGS)}")
+    ref = settings[0]
     from render import emit, machine  # bench/render.py (imports gsmap, torch, numba)
 
     res = {"what": "each setting in processes of its own, alternating; per measure the median over the processes "
                    "of each process's median",
-           "settings": SETTINGS, "rounds": rounds, "n_small": n_small, "n_big": n_big, "machine": machine(),
-           "runs": {k: [] for k in SETTINGS}}
+           "settings": {s: SETTINGS[s] for s in settings}, "reference": ref, "rounds": rounds, "n_small": n_small,
+           "n_big": n_big, "machine": machine(),
+           "runs": {k: [] for k in settings}}
     for r in range(rounds):
-        for s in SETTINGS:
+        for s in settings:
             res["runs"][s].append(run_child(s, n_small, n_big, reps, baseline))
             print(f"[render omp] round {r + 1}/{rounds} {s}: {res['runs'][s][-1]}", file=sys.stderr)
     secs = 5.0 if q else 15.0
     res["contended"] = {"what": f"two processes at once, each stepping the {n_small}-Gaussian fwd+bwd at 621x188 "
                                 f"for {secs:.0f} s; median ms per step of each process", "by_setting": {}}
-    for s in SETTINGS:
+    for s in settings:
         res["contended"]["by_setting"][s] = run_contended(s, n_small, secs)
         print(f"[render omp] two at once, {s}: {res['contended']['by_setting'][s]}", file=sys.stderr)
-    measures = list(res["runs"]["passive"][0])
+    measures = list(res["runs"][ref][0])
     med = {s: {m: round(float(np.median([run[m] for run in runs])), 2) for m in measures}
            for s, runs in res["runs"].items()}
     res["median_ms"] = med
-    res["speedup_vs_passive"] = {s: {m: round(med["passive"][m] / med[s][m], 3) for m in measures} for s in SETTINGS}
+    res[f"speedup_vs_{ref}"] = {s: {m: round(med[ref][m] / med[s][m], 3) for m in measures} for s in settings}
     key = "fwdbwd_ms_621x188_small"
-    res["rounds_where_passive_was_slowest_on_the_step"] = sum(
-        all(res["runs"]["passive"][r][key] >= res["runs"][s][r][key] for s in SETTINGS) for r in range(rounds))
+    res[f"rounds_where_{ref}_was_slowest_on_the_step"] = sum(
+        all(res["runs"][ref][r][key] >= res["runs"][s][r][key] for s in settings) for r in range(rounds))
     if "torch_tiles_fwdbwd_ms_621x188_small" in measures:
         res["speedup_vs_torch_tiles"] = {s: round(med[s]["torch_tiles_fwdbwd_ms_621x188_small"] / med[s][key], 1)
-                                         for s in SETTINGS}
+                                         for s in settings}
     emit(res, args.out or (None if q else ROOT / "bench" / "results" / "render_omp.json"))
     return res
 
