@@ -28,10 +28,12 @@ HUGEPAGE_ADVICE_BYTES = 1 << 22  # numpy advises huge pages from this size on
 # twice its (dynamic) mmap threshold lies free there, and serves blocks over that threshold with
 # mmaps of their own, unmapped on free: a process that allocates and frees the same few MiB
 # again and again (a training step: the renderer's per-call arrays, torch's tensors of the loss)
-# faults their pages in again each time.  The 50k step at 621x188 faulted 330-1450 pages per
-# step (about 1 us each on the benchmark VM); with the thresholds below, 0-20, and ran 1.1-1.15x
-# faster (docs/benchmarks.md, "Renderer", session 15).  The price: up to TRIM_THRESHOLD_BYTES of
-# freed heap stays with the process.
+# faults their pages in again each time.  In a fresh process the 50k step at 621x188 faulted
+# 330-1455 pages per step (1.3-2.7 us each on the benchmark VM); with the thresholds below, 0-20.
+# Fresh processes, bench/results/render_malloc.json: the 50k step 1.07x, the 300k forward 1.37x,
+# a torch loss alone 1.55x.  A long process whose glibc has already raised its own thresholds
+# (bench/render.py's) gains nothing.  The price: up to TRIM_THRESHOLD_BYTES of freed heap stays
+# with the process.
 TRIM_THRESHOLD_BYTES = 256 << 20
 MMAP_THRESHOLD_BYTES = 32 << 20  # glibc's largest; bigger blocks still get mmaps of their own
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameters (malloc.h)
@@ -53,8 +55,9 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):  # musl and others
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) & bool(mallopt(_M_TRIM_THRESHOLD,
-                                                                                TRIM_THRESHOLD_BYTES))
+    mmap_set = mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1  # mallopt returns 1 on success
+    trim_set = mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) == 1
+    return mmap_set and trim_set
 
 
 @njit(cache=True, nogil=True)
