@@ -29,7 +29,7 @@ HUGEPAGE_ADVICE_BYTES = 1 << 22  # numpy advises huge pages from this size on
 # mmaps of their own, unmapped on free: a process that allocates and frees the same few MiB
 # again and again (a training step: the renderer's per-call arrays, torch's tensors of the loss)
 # faults their pages in again each time.  In a fresh process the 50k step at 621x188 faulted
-# 330-1455 pages per step (1.3-2.7 us each on the benchmark VM); with the thresholds below, 0-20.
+# 330-1455 pages per step (1.3-3.6 us each on the benchmark VM); with the thresholds below, 0-20.
 # Fresh processes, bench/results/render_malloc.json: the 50k step 1.07x, the 300k forward 1.37x,
 # a torch loss alone 1.55x.  A long process whose glibc has already raised its own thresholds
 # (bench/render.py's) gains nothing.  The price: up to TRIM_THRESHOLD_BYTES of freed heap stays
