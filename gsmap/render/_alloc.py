@@ -38,7 +38,7 @@ TRIM_THRESHOLD_BYTES = 256 << 20
 MMAP_THRESHOLD_BYTES = 32 << 20  # glibc's largest; bigger blocks still get mmaps of their own
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameters (malloc.h)
 OPT_OUT_ENV = "GSMAP_KEEP_FREED_MEMORY"
-_USER_SETTINGS = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "GLIBC_TUNABLES")
+USER_MALLOC_SETTINGS = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "GLIBC_TUNABLES")
 
 
 def keep_freed_memory() -> bool:
@@ -47,7 +47,7 @@ def keep_freed_memory() -> bool:
     Returns whether they were set."""
     if not sys.platform.startswith("linux") or os.environ.get(OPT_OUT_ENV, "1") == "0":
         return False
-    if any(k in os.environ for k in _USER_SETTINGS):
+    if any(k in os.environ for k in USER_MALLOC_SETTINGS):
         return False
     try:
         libc = ctypes.CDLL("libc.so.6")

@@ -1,5 +1,7 @@
-"""The cpu backend's per-call arrays: numpy's arrays, without its huge-page advice when big."""
+"""The cpu backend's per-call arrays: numpy's arrays, without its huge-page advice when big;
+and the malloc thresholds that let freed blocks be reused without faulting their pages in again."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -74,6 +76,8 @@ def test_big_arrays_carry_no_huge_page_advice():
         assert numpy_big == 1  # the check itself sees advice where there is some
 
 
+REUSE_BYTES = 3 << 20  # below numpy's huge-page advice
+REUSE_PAGES = REUSE_BYTES // 4096
 
 _REUSE_CHECK = """
 import resource, sys
@@ -88,22 +92,20 @@ def faults_touching(nbytes):
     a[::4096] = 1
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
 
-faults_touching(REUSE_BYTES := 3 << 20)  # allocated, touched, freed (below numpy's huge-page advice)
-print(faults_touching(REUSE_BYTES), A.keep_freed_memory())
+faults_touching({nbytes})  # allocated, touched, freed
+print(faults_touching({nbytes}), A.keep_freed_memory())
 """
-REUSE_PAGES = (3 << 20) // 4096
 
 
 def _reuse_run(env_extra: dict) -> tuple[int, bool]:
-    """(page faults touching a 3 MiB block allocated after one of the same size was freed,
-    whether keep_freed_memory() sets the thresholds) in a fresh process."""
-    import os
+    """(page faults touching a REUSE_BYTES block allocated after one of the same size was
+    freed, whether keep_freed_memory() sets the thresholds) in a fresh process."""
     paths = [str(Path(A.__file__).resolve().parents[2])]
-    env = {k: v for k, v in os.environ.items() if k not in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_",
-                                                           "GLIBC_TUNABLES", A.OPT_OUT_ENV)}
+    cleared = A.USER_MALLOC_SETTINGS + (A.OPT_OUT_ENV,)
+    env = {k: v for k, v in os.environ.items() if k not in cleared}
     env.update(env_extra)
-    out = subprocess.run([sys.executable, "-c", _REUSE_CHECK.format(paths=paths)], capture_output=True, text=True,
-                         env=env, timeout=300)
+    out = subprocess.run([sys.executable, "-c", _REUSE_CHECK.format(paths=paths, nbytes=REUSE_BYTES)],
+                         capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     faults, set_here = out.stdout.split()
     return int(faults), set_here == "True"
