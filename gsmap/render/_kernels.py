@@ -63,12 +63,17 @@ TS = 16
 PK = 16  # floats per packed Gaussian
 # columns of a packed row
 P_MX, P_MY, P_A, P_B, P_C, P_O, P_Z, P_R, P_G, P_BL, P_BX, P_BY, P_A2, P_B2, P_C2, P_LO = range(16)
-NG = 12  # per-Gaussian gradient slots: mx my A B C o z r g b |mx| |my|
+NG = 12  # per-Gaussian gradient slots: mx my A B C o z r g b |mx| |my| (the last two with absgrad only)
 NCH_POSE = 64  # chunks of the projection VJP, each with its own pose-gradient sum
 BV = 64  # Gaussians per block of the projection and its VJP (vectorised over a block)
 PREFETCH = 8  # intersections ahead whose packed row the compositing loops prefetch
 
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
+# for the functions the parallel loops call per tile or per Gaussian, which allocate nothing:
+# without numba's reference counting.  With it each call increfs and decrefs every array it is
+# passed (16 of them per backward tile), atomics on counters both workers share, so their
+# cache lines travel between the cores at every call
+_NO_NRT = dict(_nrt=False)
 
 NLOG2E = -1.4426950408889634  # -log2(e)
 LN255 = math.log(255.0)
@@ -968,7 +973,6 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
     n = order.shape[0]
     ntiles = ntx * nty
     perm = np.empty(n, np.int64)
-    rank = np.empty(n, np.int64)
     if colors_per_visible:
         for k in prange(n):  # ascending indices: the rows are written in memory order
             i = vis[k]
@@ -976,13 +980,13 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
             rows[i, P_G] = colors[k, 1]
             rows[i, P_BL] = colors[k, 2]
     for j in prange(n):
-        k = order[j]
-        perm[j] = vis[k]
-        rank[k] = j
-    # each Gaussian's record, stored at its depth rank: rows read in memory order in blocks of
-    # BV; its tile box and the spans of its first 2x2 tiles computed branch-free over a block
-    # (reading the rows there, gathers, beat copying them into the scratch first: 50k 1.3x)
-    rec = np.empty((n, NREC), np.uint16)
+        perm[j] = vis[order[j]]
+    # each Gaussian's record, in visible order: rows read in memory order in blocks of BV; its
+    # tile box and the spans of its first 2x2 tiles computed branch-free over a block (reading
+    # the rows there, gathers, beat copying them into the scratch first: 50k 1.3x).  Each worker
+    # writes its own blocks: a scatter to depth ranks had both cores write the same cache lines
+    # (as had the ranks' scatter: 0.25 ms of a 2.3 ms binning, 83 us in one thread)
+    recv = np.empty((n, NREC), np.uint16)
     fW1, fH1 = np.float32(W - 1), np.float32(H - 1)
     inv = np.float32(1.0 / TS)
     for blk in prange((n + BV - 1) // BV):
@@ -1012,15 +1016,19 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
                     sb[_pl(4 + 2 * cx + ry) + u] = _tile_spans(lo0, hi0, lo1, hi1,
                                                                       (y0 + np.float32(ry)) * np.float32(TS))
         for j in range(nb):
-            jr = rank[k0 + j]
             for c in range(NREC):
-                rec[jr, c] = np.uint16(sb[_pl(c) + np.uint64(j)])
+                recv[k0 + j, c] = np.uint16(sb[_pl(c) + np.uint64(j)])
     # Gaussians with more than 2x2 tiles (few, but a third of the candidates at 300k full
     # resolution): their spans found once, by the counting pass, in a scratch per chunk
+    # (and the records gathered into depth order, read in order by the passes below)
     fbase = np.zeros(nchunks + 1, np.int64)
+    rec = np.empty((n, NREC), np.uint16)
     for c in prange(nchunks):
         m = 0
         for j in range(c * n // nchunks, (c + 1) * n // nchunks):
+            k = order[j]
+            for e in range(NREC):
+                rec[j, e] = recv[k, e]
             if _is_wide(rec, j):
                 m += (np.int64(rec[j, 1]) - rec[j, 0]) * (np.int64(rec[j, 3]) - rec[j, 2])
         fbase[c + 1] = m
@@ -1079,7 +1087,7 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
     return tile_start, ids, slots, spans, perm
 
 
-@njit(**_OPTS)
+@njit(**_NO_NRT, **_OPTS)
 def _far_spans(rows, i, x0, x1, y0, y1, W, H, out, q):
     """The spans of Gaussian i in each tile of its tile box [x0,x1) x [y0,y1) (column-major)
     into out[q:], from its row; returns the next q.  Not inlined: the binning loops rarely
@@ -1190,7 +1198,7 @@ NPF = 8  # forward planes: T, last, acc r g b z, pixel x, pixel y
 F_T, F_L, F_R, F_G, F_B, F_Z, F_PX, F_PY = [np.uint64(256 * i) for i in range(8)]
 
 
-@njit(fastmath={"contract", "reassoc", "nsz"}, **_OPTS)
+@njit(fastmath={"contract", "reassoc", "nsz"}, **_NO_NRT, **_OPTS)
 def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, out_flags, st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
@@ -1364,7 +1372,8 @@ def _zero_raster_grads(g_xy, g_abs, g_geom, g_col, col_rows, a, b):
 @njit(parallel=True, **_OPTS)
 def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags,
                v_rgb, v_depth, v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
-    """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]).
+    """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]);
+    v_alpha [0,0] when the loss did not use alpha (nothing to zero and read per pixel).
 
     For each visible Gaussian i = vis[k] it writes row i of g_xy [N,2] = dL/dmeans2d,
     g_abs [N,2] = the sums of |dL/dmeans2d| over pixels (gsplat's absgrad; None skips
@@ -1373,12 +1382,16 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
     colors_per_visible).  Rows of culled Gaussians are zeroed here (vis [n] ascending)."""
     nw = wstart.shape[0] - 1
     n = vis.shape[0]
-    buf = np.empty((nw, n, NG), np.float32)  # per-worker sums, row k for vis[k]
-    bflat = buf.reshape(nw * n * NG)  # the same memory, for the tiles' vector updates
+    if g_abs is None:  # the |dL/dmeans2d| slots only for absgrad: 17 % less to zero and sum
+        ng = NG - 2
+    else:
+        ng = NG
+    buf = np.empty((nw, n, ng), np.float32)  # per-worker sums, row k for vis[k]
+    bflat = buf.reshape(nw * n * ng)  # the same memory, for the tiles' vector updates
     npx = H * W
     # flat views of the images: the tiles read half rows at unsigned offsets (vector loads)
     ins = (out_T.reshape(npx), out_accz.reshape(npx), out_last.reshape(npx), v_rgb.reshape(3 * npx),
-           v_depth.reshape(npx), v_alpha.reshape(npx))
+           v_depth.reshape(npx), v_alpha.reshape(v_alpha.size), v_alpha.size > 0)
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
         # zeros past the last plane: a two-row step there reads (masked) lanes that must stay
@@ -1398,7 +1411,7 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
             ga, gb = _gap(vis, n, N)
             _zero_raster_grads(g_xy, g_abs, g_geom, g_col, not colors_per_visible, ga, gb)
         for c in range(1, nw):  # sum the workers' partial sums into buf[0]
-            for m in range(NG):
+            for m in range(ng):
                 buf[0, k, m] += buf[c, k, m]
         i = vis[k]
         for m in range(5):
@@ -1426,7 +1439,7 @@ def _read_half_row(st, p, o, k0, bg, ins):
     """The backward's pixel state of the 8 pixels at plane offset p, flat image offset o
     (all inside the image), in vectors; returns their last composited Gaussian, relative
     to the tile's first (-1: none)."""
-    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha = ins
+    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha, has_va = ins
     one, zero = vsplat(ONE), vsplat(ZERO)
     Tf = vload(out_T, o)
     rel = vload_index(out_last, o, k0)
@@ -1434,7 +1447,9 @@ def _read_half_row(st, p, o, k0, bg, ins):
     a = one - Tf
     # rgb = acc + T bg, depth = accz / alpha, alpha = 1 - T: gradients w.r.t. the accumulated
     # channels and alpha
-    va = vload(v_alpha, o) - (vr * vsplat(bg[0]) + vg * vsplat(bg[1]) + vb * vsplat(bg[2]))
+    va = zero - (vr * vsplat(bg[0]) + vg * vsplat(bg[1]) + vb * vsplat(bg[2]))
+    if has_va:
+        va = va + vload(v_alpha, o)
     pos = a > zero
     ap = vselect(pos, a, one)
     vz = vselect(pos, vload(v_depth, o) / ap, zero)
@@ -1452,7 +1467,7 @@ def _read_half_row(st, p, o, k0, bg, ins):
 @njit(inline="always")
 def _read_pixel(st, p, o, inside, k0, bg, ins):
     """_read_half_row for one pixel (one outside the image composites nothing)."""
-    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha = ins
+    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha, has_va = ins
     if not inside:
         st[B_T + p] = ONE
         st[B_L + p] = -ONE
@@ -1470,7 +1485,9 @@ def _read_pixel(st, p, o, inside, k0, bg, ins):
     vg = v_rgb[o3 + np.uint64(1)]
     vb = v_rgb[o3 + np.uint64(2)]
     a = ONE - Tf
-    va = v_alpha[o] - (vr * bg[0] + vg * bg[1] + vb * bg[2])
+    va = ZERO - (vr * bg[0] + vg * bg[1] + vb * bg[2])
+    if has_va:
+        va += v_alpha[o]
     vz = ZERO
     if a > ZERO:
         vz = v_depth[o] / a
@@ -1485,7 +1502,7 @@ def _read_pixel(st, p, o, inside, k0, bg, ins):
     return rel
 
 
-@njit(fastmath={"reassoc", "nsz", "contract"}, **_OPTS)
+@njit(fastmath={"reassoc", "nsz", "contract"}, **_NO_NRT, **_OPTS)
 def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_flags, g_abs, st, buf, bflat, w,
               rowlast):
     """One tile, back to front (half-major scratch planes, see above): the transmittance
@@ -1593,9 +1610,11 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
                 # the forward's tests, in the run's rows
                 vf = (vsplat16(r) + lrow <= ra1v) & (kfv <= vload16(st, B_L + p)) & (tn <= z16) & (tl >= thr16)
                 ra = one16 / (one16 - a)
-                Tc = vload16(st, B_T + p)
-                Tp = Tc * ra  # transmittance in front of this Gaussian
-                vstore(st, B_T + p, vselect(vf, Tp, Tc))
+                # the transmittance in front of this Gaussian where vf, elsewhere unchanged (times
+                # 1), stored whole: LLVM makes a select of the loaded value a masked store, and no
+                # load forwards from one (the next Gaussian's waited for it to reach the cache)
+                Tp = vload16(st, B_T + p) * vselect(vf, ra, one16)
+                vstore(st, B_T + p, Tp)
                 wv = vselect(vf, a * Tp, z16)
                 f0 = vload16(st, B_F0 + p)
                 f1 = vload16(st, B_F1 + p)
@@ -1629,7 +1648,7 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
             buf[w, g, 0] += A * sum_x + B * sum_y
             buf[w, g, 1] += B * sum_x + C * sum_y
             # slots 2-9 (conic A B C, opacity, z, r g b) in one vector: their eight sums at once
-            q = np.uint64((w * buf.shape[1] + g) * NG + 2)
+            q = np.uint64((w * buf.shape[1] + g) * buf.shape[2] + 2)
             vstore(bflat, q, vload(bflat, q) + vsum8(vfold(gA), vfold(gB), vfold(gC), vfold(go) * vsplat(ONE / o),
                                                      vfold(gz), vfold(gr), vfold(gg), vfold(gb)))
             if g_abs is not None:

@@ -188,7 +188,7 @@ class _Composite(torch.autograd.Function):
         H, W, N, n = fr.H, fr.W, fr.N, fr.perm.shape[0]
         v_rgb = A.zeros((H, W, 3), np.float32) if v_rgb is None else _f32(v_rgb)
         v_depth = A.zeros((H, W), np.float32) if v_depth is None else _f32(v_depth)
-        v_alpha = A.zeros((H, W), np.float32) if v_alpha is None else _f32(v_alpha)
+        v_alpha = np.zeros((0, 0), np.float32) if v_alpha is None else _f32(v_alpha)  # [0,0]: alpha unused
         new = A.empty if n else A.zeros  # the kernel writes every row, zeros for the culled
         g_xy = new((N, 2), np.float32)
         g_abs = None if ctx.target is None else new((N, 2), np.float32)

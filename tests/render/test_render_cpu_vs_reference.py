@@ -221,3 +221,40 @@ def test_float64_inputs_accepted():
     g, cam = edge_case_scene(8, dtype=torch.float64)
     r = render_rgbd(g, cam, backend="cpu")
     assert r.rgb.dtype == torch.float32 and r.alpha.max() > 0.5
+
+
+def test_loss_without_alpha_and_absgrad_off_give_the_full_paths_gradients():
+    """A loss that leaves alpha out (no dL/dalpha reaches the backward, which then reads no
+    alpha gradient) and absgrad off (fewer per-Gaussian sums) give the gradients of the full
+    path, where the loss weighs alpha by zero and absgrad is on, bit for bit."""
+    g, cam = edge_case_scene(3)
+    w_rgb, w_d, _ = loss_weights(cam.height, cam.width)
+
+    def grads(use_alpha, absgrad):
+        gs, c = clone_inputs(g, cam)
+        r = rasterize(gs, c, backend="cpu", absgrad=absgrad)
+        loss = (r.rgb * w_rgb).sum() + 0.1 * (r.depth * w_d).sum()
+        if use_alpha:
+            loss = loss + 0.0 * r.alpha.sum()
+        loss.backward()
+        return {k: v.grad for k, v in leaves(gs, c).items()}
+
+    full = grads(True, True)
+    assert any(v.abs().max() > 0 for v in full.values())
+    for use_alpha, absgrad in ((False, False), (False, True), (True, False)):
+        other = grads(use_alpha, absgrad)
+        for k in full:
+            assert torch.equal(other[k], full[k]), f"{k}: alpha in the loss {use_alpha}, absgrad {absgrad}"
+
+
+def test_loss_without_alpha_matches_reference():
+    g, cam = edge_case_scene(4)
+    w_rgb, w_d, _ = loss_weights(cam.height, cam.width)
+    out = {}
+    for backend, dtype in (("cpu", None), ("reference", torch.float64)):
+        gs, c = clone_inputs(g, cam, dtype=dtype)
+        r = rasterize(gs, c, backend=backend)
+        ((r.rgb * w_rgb).sum() + 0.1 * (r.depth * w_d).sum()).backward()
+        out[backend] = leaves(gs, c)
+    for k, t in out["cpu"].items():
+        assert_grad_close(t.grad, out["reference"][k].grad, k)
