@@ -91,3 +91,19 @@ def zeros(shape, dtype) -> np.ndarray:
     """np.zeros(shape, dtype), C-contiguous, without huge-page advice."""
     s = _shape(shape)
     return _nrt_zeros(s, dtype) if _big(s, dtype) else np.zeros(s, dtype)
+
+
+CACHE_LINE = 64
+
+
+def empty_lines(shape, dtype) -> np.ndarray:
+    """empty(shape, dtype) whose data starts on a 64-byte cache-line boundary (numpy and
+    numba align to 16 / 32 bytes): an array of 64-byte rows then has one cache line per row,
+    which one prefetch brings in whole.  A view into a slightly larger buffer."""
+    s = _shape(shape)
+    nbytes = np.dtype(dtype).itemsize
+    for d in s:
+        nbytes *= d
+    raw = empty(nbytes + CACHE_LINE, np.uint8)
+    off = -raw.ctypes.data % CACHE_LINE
+    return raw[off:off + nbytes].view(dtype).reshape(s)

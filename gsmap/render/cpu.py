@@ -70,7 +70,7 @@ def _project(means, quats, scales, opac, colors, cam_args, near, far, N) -> _Fra
     depth, colour from colors [N,3] unless it is empty, ellipse extents) and radii [N,2].
     cam_args = (R [3,3] f64, t [3] f64, fx, fy, cx, cy, W, H, antialiased)."""
     W, H = cam_args[6], cam_args[7]
-    rows = A.empty((N, K.PK), np.float32)
+    rows = A.empty_lines((N, K.PK), np.float32)  # a Gaussian's row is one cache line
     radii = A.empty((N, 2), np.int32)
     if N:
         R64, t64, fx, fy, cx, cy, _, _, aa = cam_args
@@ -82,7 +82,7 @@ def _project(means, quats, scales, opac, colors, cam_args, near, far, N) -> _Fra
 def frame_from_projection(xy, conic, op, depth, radii, W, H) -> _Frame:
     """A frame from already projected Gaussians (tests): xy [N,2], conic [N,3], op [N],
     depth [N] float32, radii [N,2] int32 (0 = culled); colours come with _bin."""
-    rows = np.empty((xy.shape[0], K.PK), np.float32)
+    rows = A.empty_lines((xy.shape[0], K.PK), np.float32)
     K.rows_from_projection(xy, conic, op, depth, rows)
     return _frame(rows, radii, W, H, None)
 

@@ -131,3 +131,37 @@ def test_a_users_malloc_settings_are_kept():
 def test_keeping_freed_memory_can_be_turned_off(monkeypatch):
     monkeypatch.setenv(A.OPT_OUT_ENV, "0")
     assert not A.keep_freed_memory()
+
+
+@pytest.mark.parametrize("shape", [(0, 16), (1, 16), (50_000, 16), ((A.HUGEPAGE_ADVICE_BYTES // 64) + 3, 16)])
+def test_cache_line_arrays(shape):
+    """A.empty_lines: C-contiguous, writable, the shape and dtype asked for, data on a 64-byte
+    boundary (a 16-float row is one cache line), also on the big (numba-allocated) path."""
+    a = A.empty_lines(shape, np.float32)
+    assert a.shape == shape and a.dtype == np.float32
+    assert a.flags["C_CONTIGUOUS"] and a.flags["WRITEABLE"]
+    assert a.size == 0 or a.ctypes.data % A.CACHE_LINE == 0  # (an empty array has no data to place)
+    a[...] = 1.0  # the whole view lies inside its buffer
+    assert float(a.sum()) == a.size
+
+
+def test_projected_rows_and_tile_scratch_start_on_cache_lines(monkeypatch):
+    from gsmap.render import _kernels as K
+    from gsmap.render import cpu as C
+    from gsmap.render import render_rgbd
+    from gsmap.render.scenes import edge_case_scene
+
+    seen = []
+    frame = C._frame
+
+    def spy(rows, *args):
+        seen.append(rows.ctypes.data % 64)
+        return frame(rows, *args)
+
+    monkeypatch.setattr(C, "_frame", spy)
+    g, cam = edge_case_scene(1)
+    render_rgbd(g, cam, backend="cpu")
+    assert seen == [0]
+    for n in (1, 255, 2304, 2320):  # the compositing kernels' per-worker scratch
+        s = K._empty_lines_f32(n)
+        assert s.shape == (n,) and s.ctypes.data % 64 == 0
