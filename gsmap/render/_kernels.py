@@ -1162,12 +1162,14 @@ def visible_depth_keys(radii, rows, nchunks=1):
 
 
 @njit(inline="always")
-def _empty_lines_f32(n):
-    """np.empty(n, float32) starting on a 64-byte cache line (numba aligns to 32 bytes): the
-    tiles' scratch planes, whose 16-lane loads and stores at even half rows then never
-    straddle two lines (and whose speed no longer depends on where the allocation fell)."""
-    raw = np.empty(n + 16, np.float32)
-    off = (-(raw.ctypes.data >> 2)) & 15
+def _empty_lines(n, dtype):
+    """np.empty(n, dtype) starting on a 64-byte cache line (numba aligns to 32 bytes): the
+    compositing workers' scratch planes, whose 16-lane loads and stores at even half rows
+    then straddle no line (and whose speed no longer depends on where the allocation fell:
+    about 1.05x on the forward, 1.03x on the backward in one A/B).  A view: once per worker, not per block (per block of
+    the projection the view's reference counting cost more than the split lines)."""
+    raw = np.empty(n + 16, dtype)
+    off = ((64 - (raw.ctypes.data & 63)) & 63) // raw.itemsize
     return raw[off:off + n]
 
 
@@ -1189,7 +1191,7 @@ def raster_fwd(tlist, wstart, tile_start, ids, spans, rows, W, H, ntx, bg, out_r
     outs = (out_rgb.reshape(3 * npx), out_depth.reshape(npx), out_alpha.reshape(npx), out_T.reshape(npx),
             out_accz.reshape(npx), out_last.reshape(npx))
     for w in prange(nw):
-        st = _empty_lines_f32(NPF * TS * TS)
+        st = _empty_lines(NPF * TS * TS, np.float32)
         alive = np.empty(2 * TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
@@ -1406,7 +1408,7 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
         # zeros past the last plane: a two-row step there reads (masked) lanes that must stay
         # finite (0 times them must be 0)
-        st = _empty_lines_f32(NPB * TS * TS + ST_PAD)
+        st = _empty_lines(NPB * TS * TS + ST_PAD, np.float32)
         for q in range(ST_PAD):
             st[NPB * TS * TS + q] = ZERO
         rowlast = np.empty(2 * TS, np.float32)

@@ -162,6 +162,7 @@ def test_projected_rows_and_tile_scratch_start_on_cache_lines(monkeypatch):
     g, cam = edge_case_scene(1)
     render_rgbd(g, cam, backend="cpu")
     assert seen == [0]
-    for n in (1, 255, 2304, 2320):  # the compositing kernels' per-worker scratch
-        s = K._empty_lines_f32(n)
-        assert s.shape == (n,) and s.ctypes.data % 64 == 0
+    for dtype in (np.float32, np.float64, np.int32):  # the kernels' scratch planes
+        for n in (1, 255, 2304, 2320):
+            s = K._empty_lines(n, dtype)
+            assert s.shape == (n,) and s.dtype == dtype and s.ctypes.data % 64 == 0
