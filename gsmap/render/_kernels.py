@@ -1166,8 +1166,8 @@ def _empty_lines(n, dtype):
     """np.empty(n, dtype) starting on a 64-byte cache line (numba aligns to 32 bytes): the
     compositing workers' scratch planes, whose 16-lane loads and stores at even half rows
     then straddle no line (and whose speed no longer depends on where the allocation fell:
-    about 1.05x on the forward, 1.03x on the backward in one A/B).  A view: once per worker, not per block (per block of
-    the projection the view's reference counting cost more than the split lines)."""
+    about 1.05x on the forward, 1.03x on the backward in one A/B).  A view: once per worker,
+    not per block (per block of the projection the views cost more than the split lines)."""
     raw = np.empty(n + 16, dtype)
     off = ((64 - (raw.ctypes.data & 63)) & 63) // raw.itemsize
     return raw[off:off + n]
