@@ -16,6 +16,7 @@ ones from numpy, whose own allocation is faster than a call into numba (0.2 vs 5
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import sys
 
@@ -101,9 +102,7 @@ def empty_lines(shape, dtype) -> np.ndarray:
     numba align to 16 / 32 bytes): an array of 64-byte rows then has one cache line per row,
     which one prefetch brings in whole.  A view into a slightly larger buffer."""
     s = _shape(shape)
-    nbytes = np.dtype(dtype).itemsize
-    for d in s:
-        nbytes *= d
+    nbytes = math.prod(s) * np.dtype(dtype).itemsize
     raw = empty(nbytes + CACHE_LINE, np.uint8)
     off = -raw.ctypes.data % CACHE_LINE
     return raw[off:off + nbytes].view(dtype).reshape(s)

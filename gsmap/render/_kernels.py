@@ -49,6 +49,7 @@ from numba.core.extending import intrinsic
 from ._simd import (vabs, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vload_index, vmax,
                     vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore, vstore3, vstore_index,
                     vsum, vsum8)
+from ._alloc import CACHE_LINE
 from ._vector_width import wide_vectors
 
 F32 = np.float32
@@ -1168,8 +1169,8 @@ def _empty_lines(n, dtype):
     then straddle no line (and whose speed no longer depends on where the allocation fell:
     about 1.05x on the forward, 1.03x on the backward in one A/B).  A view: once per worker,
     not per block (per block of the projection the views cost more than the split lines)."""
-    raw = np.empty(n + 16, dtype)
-    off = ((64 - (raw.ctypes.data & 63)) & 63) // raw.itemsize
+    raw = np.empty(n + CACHE_LINE, dtype)  # (CACHE_LINE elements: at least a line's bytes)
+    off = (-raw.ctypes.data % CACHE_LINE) // raw.itemsize
     return raw[off:off + n]
 
 
@@ -1403,7 +1404,7 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
     npx = H * W
     # flat views of the images: the tiles read half rows at unsigned offsets (vector loads)
     ins = (out_T.reshape(npx), out_accz.reshape(npx), out_last.reshape(npx), v_rgb.reshape(3 * npx),
-           v_depth.reshape(npx), v_alpha.reshape(v_alpha.size), v_alpha.size > 0)
+           v_depth.reshape(npx), v_alpha.reshape(v_alpha.size))
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
         # zeros past the last plane: a two-row step there reads (masked) lanes that must stay
@@ -1451,7 +1452,7 @@ def _read_half_row(st, p, o, k0, bg, ins):
     """The backward's pixel state of the 8 pixels at plane offset p, flat image offset o
     (all inside the image), in vectors; returns their last composited Gaussian, relative
     to the tile's first (-1: none)."""
-    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha, has_va = ins
+    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha = ins
     one, zero = vsplat(ONE), vsplat(ZERO)
     Tf = vload(out_T, o)
     rel = vload_index(out_last, o, k0)
@@ -1460,7 +1461,7 @@ def _read_half_row(st, p, o, k0, bg, ins):
     # rgb = acc + T bg, depth = accz / alpha, alpha = 1 - T: gradients w.r.t. the accumulated
     # channels and alpha
     va = zero - (vr * vsplat(bg[0]) + vg * vsplat(bg[1]) + vb * vsplat(bg[2]))
-    if has_va:
+    if v_alpha.size:  # empty: the loss did not use alpha
         va = va + vload(v_alpha, o)
     pos = a > zero
     ap = vselect(pos, a, one)
@@ -1479,7 +1480,7 @@ def _read_half_row(st, p, o, k0, bg, ins):
 @njit(inline="always")
 def _read_pixel(st, p, o, inside, k0, bg, ins):
     """_read_half_row for one pixel (one outside the image composites nothing)."""
-    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha, has_va = ins
+    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha = ins
     if not inside:
         st[B_T + p] = ONE
         st[B_L + p] = -ONE
@@ -1498,7 +1499,7 @@ def _read_pixel(st, p, o, inside, k0, bg, ins):
     vb = v_rgb[o3 + np.uint64(2)]
     a = ONE - Tf
     va = ZERO - (vr * bg[0] + vg * bg[1] + vb * bg[2])
-    if has_va:
+    if v_alpha.size:  # empty: the loss did not use alpha
         va += v_alpha[o]
     vz = ZERO
     if a > ZERO:
