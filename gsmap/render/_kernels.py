@@ -46,8 +46,8 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.core.extending import intrinsic
 
-from ._simd import (vabs, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vload_index, vmax,
-                    vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore, vstore3, vstore_index,
+from ._simd import (vabs, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vmax,
+                    vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore, vstore3,
                     vsum, vsum8)
 from ._alloc import CACHE_LINE
 from ._vector_width import wide_vectors
@@ -1175,28 +1175,39 @@ def _empty_lines(n, dtype):
 
 
 @njit(parallel=True, **_OPTS)
-def raster_fwd(tlist, wstart, tile_start, ids, spans, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, out_T,
-               out_accz, out_last, out_flags, tile_evals):
+def raster_fwd(tlist, wstart, tile_start, ids, spans, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, aux,
+               out_flags, tile_evals):
     """Front-to-back compositing of rgb + z per 16x16 tile, tiles dealt to the workers by
     the schedule (tlist, wstart).
 
     Writes the outputs out_rgb [H,W,3] (with (1 - alpha) bg [3] added), out_depth [H,W]
     (expected z, 0 where alpha = 0), out_alpha [H,W], and what the backward reads:
-    out_T [H,W] final transmittance, out_accz [H,W] sum(w z), out_last [H,W] int32
-    index (into ids) of the last Gaussian composited at the pixel, -1 if none, and
-    out_flags [n_isect] uint8: bit h set when the intersection composited some pixel in
-    the tile's 8-column half h (the backward skips the others: their gradient is 0)."""
+    aux [ntiles, NAUX * 256] float32, per tile the planes A_T (final transmittance),
+    A_Z (sum(w z)) and A_L (the last composited Gaussian at the pixel, tile-relative,
+    -1 if none) in the scratch's half-major pixel order ([0,0]: a forward-only render,
+    nothing written), and out_flags [n_isect] uint8: bit h set when the intersection
+    composited some pixel in the tile's 8-column half h (the backward skips the others:
+    their gradient is 0)."""
     nw = wstart.shape[0] - 1
     npx = H * W
     # flat views of the images: the tiles store half rows at unsigned offsets (vector stores)
-    outs = (out_rgb.reshape(3 * npx), out_depth.reshape(npx), out_alpha.reshape(npx), out_T.reshape(npx),
-            out_accz.reshape(npx), out_last.reshape(npx))
+    outs = (out_rgb.reshape(3 * npx), out_depth.reshape(npx), out_alpha.reshape(npx))
+    aflat = aux.reshape(aux.size)
     for w in prange(nw):
         st = _empty_lines(NPF * TS * TS, np.float32)
         alive = np.empty(2 * TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
-            tile_evals[t] = _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, out_flags, st, alive)
+            tile_evals[t] = _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, aflat, out_flags, st,
+                                      alive)
+
+
+# What the forward keeps of a tile for the backward: three of its scratch planes, copied
+# whole (a tile's 3 KiB, on whole cache lines) instead of scattered into [H,W] images (each
+# half row a partial line shared with the next tile, its read-for-ownership a miss: the three
+# images' stores were a twelfth of the forward).
+NAUX = 3
+A_T, A_Z, A_L = [np.uint64(256 * i) for i in range(NAUX)]
 
 
 # Scratch of one tile: flat float32 planes of 256 lanes.  Inside a plane the pixels are
@@ -1212,7 +1223,7 @@ F_T, F_L, F_R, F_G, F_B, F_Z, F_PX, F_PY = [np.uint64(256 * i) for i in range(8)
 
 
 @njit(fastmath={"contract", "reassoc", "nsz"}, **_NO_NRT, **_OPTS)
-def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, out_flags, st, alive):
+def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, aux, out_flags, st, alive):
     """One tile.  T < 0 marks a finished pixel (|T| is its final transmittance); pixels
     outside the image start finished.  ``last`` holds the index of the last composited
     Gaussian relative to the tile start (exact in float32).  Each Gaussian is applied to
@@ -1323,18 +1334,25 @@ def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, out_flags, s
             base = np.uint64(128 * hh + 8 * r)
             o = np.uint64((y0 + r) * W + xh)  # the half row's first pixel in the flat images
             if nx == 8:
-                _write_half_row(st, base, o, k0, bg, outs)
+                _write_half_row(st, base, o, bg, outs)
             else:  # the image's right edge
                 for l in range(nx):
-                    _write_pixel(st, base + np.uint64(l), o + np.uint64(l), k0, bg, outs)
+                    _write_pixel(st, base + np.uint64(l), o + np.uint64(l), bg, outs)
+    if aux.size:  # with gradients: the planes the backward starts from (vectorised)
+        ab = np.uint64(t * NAUX * TS * TS)
+        for p in range(TS * TS):
+            u = np.uint64(p)
+            aux[ab + A_T + u] = abs(st[F_T + u])
+            aux[ab + A_Z + u] = st[F_Z + u]
+            aux[ab + A_L + u] = st[F_L + u]
     return nev
 
 
 @njit(inline="always")
-def _write_half_row(st, p, o, k0, bg, outs):
+def _write_half_row(st, p, o, bg, outs):
     """The forward's outputs of the 8 pixels at plane offset p, flat image offset o, in
     vectors (the scalar stores at numba's signed indices cost a fifth of the kernel)."""
-    out_rgb, out_depth, out_alpha, out_T, out_accz, out_last = outs
+    out_rgb, out_depth, out_alpha = outs
     one, zero = vsplat(ONE), vsplat(ZERO)
     Tf = vabs(vload(st, F_T + p))
     a = one - Tf
@@ -1344,15 +1362,12 @@ def _write_half_row(st, p, o, k0, bg, outs):
     pos = a > zero
     vstore(out_depth, o, vselect(pos, accz / vselect(pos, a, one), zero))
     vstore(out_alpha, o, a)
-    vstore(out_T, o, Tf)
-    vstore(out_accz, o, accz)
-    vstore_index(out_last, o, vload(st, F_L + p), k0)
 
 
 @njit(inline="always")
-def _write_pixel(st, p, o, k0, bg, outs):
+def _write_pixel(st, p, o, bg, outs):
     """The forward's outputs of the pixel at plane offset p, flat image offset o."""
-    out_rgb, out_depth, out_alpha, out_T, out_accz, out_last = outs
+    out_rgb, out_depth, out_alpha = outs
     Tf = abs(st[F_T + p])
     a = ONE - Tf
     accz = st[F_Z + p]
@@ -1362,10 +1377,6 @@ def _write_pixel(st, p, o, k0, bg, outs):
     out_rgb[o3 + np.uint64(2)] = st[F_B + p] + Tf * bg[2]
     out_depth[o] = accz / a if a > ZERO else ZERO
     out_alpha[o] = a
-    out_T[o] = Tf
-    out_accz[o] = accz
-    lf = st[F_L + p]
-    out_last[o] = np.int32(k0 + np.int64(lf)) if lf >= ZERO else -1
 
 
 @njit(inline="always")
@@ -1383,10 +1394,10 @@ def _zero_raster_grads(g_xy, g_abs, g_geom, g_col, col_rows, a, b):
 
 
 @njit(parallel=True, **_OPTS)
-def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg, out_T, out_accz, out_last, out_flags,
-               v_rgb, v_depth, v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
+def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg, aux, out_flags, v_rgb, v_depth, v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
     """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]);
-    v_alpha [0,0] when the loss did not use alpha (nothing to zero and read per pixel).
+    v_alpha [0,0] when the loss did not use alpha (nothing to zero and read per pixel);
+    aux the forward's per-tile planes (raster_fwd).
 
     For each visible Gaussian i = vis[k] it writes row i of g_xy [N,2] = dL/dmeans2d,
     g_abs [N,2] = the sums of |dL/dmeans2d| over pixels (gsplat's absgrad; None skips
@@ -1403,8 +1414,7 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
     bflat = buf.reshape(nw * n * ng)  # the same memory, for the tiles' vector updates
     npx = H * W
     # flat views of the images: the tiles read half rows at unsigned offsets (vector loads)
-    ins = (out_T.reshape(npx), out_accz.reshape(npx), out_last.reshape(npx), v_rgb.reshape(3 * npx),
-           v_depth.reshape(npx), v_alpha.reshape(v_alpha.size))
+    ins = (aux.reshape(aux.size), v_rgb.reshape(3 * npx), v_depth.reshape(npx), v_alpha.reshape(v_alpha.size))
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
         # zeros past the last plane: a two-row step there reads (masked) lanes that must stay
@@ -1440,6 +1450,22 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
         g_col[ci, 2] = buf[0, k, 9]
 
 
+@njit(**_OPTS)
+def background_grad(aux, v_rgb, ntx):
+    """dL/d background [3] (float64) of rgb = acc + T bg: the sum over pixels of
+    v_rgb [H,W,3] times the final transmittance, from the forward's per-tile planes."""
+    H, W = v_rgb.shape[0], v_rgb.shape[1]
+    g = np.zeros(3)
+    for y in range(H):
+        for x in range(W):
+            t = (y // TS) * ntx + x // TS
+            r, l = y % TS, x % TS
+            T = aux[t, A_T + np.uint64(128 * (l >> 3) + 8 * r + (l & 7))]
+            for c in range(3):
+                g[c] += np.float64(v_rgb[y, x, c]) * T
+    return g
+
+
 ST_PAD = 16  # floats after the backward's scratch planes (a Vec16 step's second half row at the last row)
 NPB = 9  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y.  SF = S . dL/dfeat
 #   - T_final dL/dalpha, S the colour and depth composited behind the current Gaussian: dL/dfeat is fixed
@@ -1448,14 +1474,14 @@ NPB = 9  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y.
 
 
 @njit(inline="always")
-def _read_half_row(st, p, o, k0, bg, ins):
+def _read_half_row(st, p, o, ab, bg, ins):
     """The backward's pixel state of the 8 pixels at plane offset p, flat image offset o
-    (all inside the image), in vectors; returns their last composited Gaussian, relative
-    to the tile's first (-1: none)."""
-    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha = ins
+    (all inside the image), tile ab of the forward's planes, in vectors; returns their last
+    composited Gaussian, relative to the tile's first (-1: none)."""
+    aux, v_rgb, v_depth, v_alpha = ins
     one, zero = vsplat(ONE), vsplat(ZERO)
-    Tf = vload(out_T, o)
-    rel = vload_index(out_last, o, k0)
+    Tf = vload(aux, ab + A_T + p)
+    rel = vload(aux, ab + A_L + p)
     vr, vg, vb = vload3(v_rgb, np.uint64(3) * o)
     a = one - Tf
     # rgb = acc + T bg, depth = accz / alpha, alpha = 1 - T: gradients w.r.t. the accumulated
@@ -1466,7 +1492,7 @@ def _read_half_row(st, p, o, k0, bg, ins):
     pos = a > zero
     ap = vselect(pos, a, one)
     vz = vselect(pos, vload(v_depth, o) / ap, zero)
-    va = va - vz * (vload(out_accz, o) / ap)
+    va = va - vz * (vload(aux, ab + A_Z + p) / ap)
     vstore(st, B_T + p, Tf)
     vstore(st, B_L + p, rel)
     vstore(st, B_F0 + p, vr)
@@ -1478,9 +1504,9 @@ def _read_half_row(st, p, o, k0, bg, ins):
 
 
 @njit(inline="always")
-def _read_pixel(st, p, o, inside, k0, bg, ins):
+def _read_pixel(st, p, o, ab, inside, bg, ins):
     """_read_half_row for one pixel (one outside the image composites nothing)."""
-    out_T, out_accz, out_last, v_rgb, v_depth, v_alpha = ins
+    aux, v_rgb, v_depth, v_alpha = ins
     if not inside:
         st[B_T + p] = ONE
         st[B_L + p] = -ONE
@@ -1490,9 +1516,8 @@ def _read_pixel(st, p, o, inside, k0, bg, ins):
         st[B_F3 + p] = ZERO
         st[B_SF + p] = ZERO
         return -ONE
-    Tf = out_T[o]
-    lk = out_last[o]
-    rel = np.float32(lk - k0) if lk >= 0 else -ONE
+    Tf = aux[ab + A_T + p]
+    rel = aux[ab + A_L + p]
     o3 = np.uint64(3) * o
     vr = v_rgb[o3]
     vg = v_rgb[o3 + np.uint64(1)]
@@ -1504,7 +1529,7 @@ def _read_pixel(st, p, o, inside, k0, bg, ins):
     vz = ZERO
     if a > ZERO:
         vz = v_depth[o] / a
-        va -= vz * (out_accz[o] / a)
+        va -= vz * (aux[ab + A_Z + p] / a)
     st[B_T + p] = Tf
     st[B_L + p] = rel
     st[B_F0 + p] = vr
@@ -1534,7 +1559,8 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
     x1 = min(x0 + TS, W)
     y1 = min(y0 + TS, H)
     k0 = tile_start[t]
-    # each half row's pixel state from the forward's outputs and the incoming gradients, and
+    ab = np.uint64(t * NAUX * TS * TS)  # the tile's planes from the forward
+    # each half row's pixel state from the forward's planes and the incoming gradients, and
     # the last Gaussian composited in it (tile-relative, -1: none)
     lanes = vlanes()
     for hh in range(2):
@@ -1545,13 +1571,13 @@ def _tile_bwd(t, tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_fl
             vstore(st, B_PX + p, vsplat(xh) + lanes)
             vstore(st, B_PY + p, vsplat(y0 + r))
             if nx == 8 and y0 + r < y1:
-                rowlast[16 * hh + r] = _read_half_row(st, p, np.uint64((y0 + r) * W + xh), k0, bg, ins)
+                rowlast[16 * hh + r] = _read_half_row(st, p, np.uint64((y0 + r) * W + xh), ab, bg, ins)
             else:  # the image's edges
                 m = -ONE
                 for l in range(8):
                     inside = (l < nx) and (y0 + r < y1)
                     o = np.uint64((y0 + r) * W + xh + l) if inside else np.uint64(0)
-                    m = max(m, _read_pixel(st, p + np.uint64(l), o, inside, k0, bg, ins))
+                    m = max(m, _read_pixel(st, p + np.uint64(l), o, ab, inside, bg, ins))
                 rowlast[16 * hh + r] = m
     mrel = -ONE
     for q in range(2 * TS):

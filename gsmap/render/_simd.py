@@ -10,13 +10,12 @@ vectors across both runs and reduces them once per intersection.
 
 The compositing kernels also move their tiles' pixel state to and from the images with
 ``Vec8``, a half row of eight pixels at a time: ``vstore3``/``vload3`` for the interleaved
-[H,W,3] channels, ``vstore_index``/``vload_index`` for the int32 last-Gaussian image (scalar
-stores at numba's signed indices cost a fifth of the forward kernel).
+[H,W,3] channels (scalar stores at numba's signed indices cost a fifth of the forward kernel).
 
 ``Vec8``/``Vec16`` values come from ``vload``/``vload16``, ``vsplat``/``vsplat16`` or
 ``vsplat_like``; ``+ - * /`` act on two of one width, comparisons give a ``Mask8``/``Mask16``
-(``&`` combines masks), ``vselect(mask, a, b)`` picks per lane; ``vfold`` adds a Vec16's two
-halves into a Vec8.  Arithmetic carries LLVM's reassoc/contract/nsz flags (as the scalar
+(``&`` and ``|`` combine masks, ``vany`` asks whether any lane is set), ``vselect(mask, a, b)``
+picks per lane; ``vfold`` adds a Vec16's two halves into a Vec8.  Arithmetic carries LLVM's reassoc/contract/nsz flags (as the scalar
 kernels' fastmath), so products and sums fuse into FMAs.  Loads and stores are unaligned
 (the scratch planes are 4-byte aligned arrays) and unchecked: ``arr[off:off+n]`` must lie
 inside the array.
@@ -122,13 +121,6 @@ def _lane_pointer(context, builder, aryty, ary, off, vtype=_V8):
     return builder.bitcast(builder.gep(a.data, [off]), vtype.as_pointer())
 
 
-def _splat_i32(context, builder, x, xtype):
-    """Eight int32 lanes of the integer x."""
-    b = context.cast(builder, x, xtype, types.int32)
-    return builder.shuffle_vector(builder.insert_element(ir.Constant(_VI8, ir.Undefined), b, _I32(0)),
-                                  ir.Constant(_VI8, ir.Undefined), ir.Constant(_VI8, [0] * 8))
-
-
 def _vload(n):
     def typer(typingctx, arr, off):
         if isinstance(arr, types.Array) and arr.dtype == types.float32 and isinstance(off, types.Integer):
@@ -209,6 +201,18 @@ vmax.__doc__ = "Lane-wise max (x where x > y, else y)."
 
 
 _mand = _vv_intrinsic(lambda b, x, y: b.and_(x, y), operand=MaskType)
+_mor = _vv_intrinsic(lambda b, x, y: b.or_(x, y), operand=MaskType)
+
+
+@intrinsic
+def vany(typingctx, m):
+    """Whether any lane of the mask is set."""
+    if isinstance(m, MaskType):
+        def codegen(context, builder, sig, args):
+            bits = builder.bitcast(args[0], ir.IntType(m.n))
+            return builder.icmp_unsigned("!=", bits, ir.Constant(ir.IntType(m.n), 0))
+        return types.boolean(m), codegen
+    return None
 
 
 @intrinsic
@@ -343,36 +347,6 @@ def vload3(typingctx, arr, off):
 
 
 @intrinsic
-def vstore_index(typingctx, arr, off, rel, base):
-    """arr[off:off+8] (int32) = base + rel where rel >= 0, else -1; rel holds integers
-    (a tile-relative index), base an int (the tile's first index), added exactly in int32."""
-    if _array_of(arr, types.int32) and isinstance(off, types.Integer) and rel == vec8 and \
-            isinstance(base, types.Integer):
-        def codegen(context, builder, sig, args):
-            idx = builder.add(builder.fptosi(args[2], _VI8), _splat_i32(context, builder, args[3], sig.args[3]))
-            keep = builder.fcmp_ordered(">=", args[2], ir.Constant(_V8, [0.0] * 8))
-            v = builder.select(keep, idx, ir.Constant(_VI8, [-1] * 8))
-            builder.store(v, _lane_pointer(context, builder, sig.args[0], args[0], args[1], _VI8), align=4)
-            return context.get_dummy_value()
-        return types.void(arr, off, rel, base), codegen
-    return None
-
-
-@intrinsic
-def vload_index(typingctx, arr, off, base):
-    """The inverse of vstore_index: arr[off:off+8] (int32) - base as floats where >= 0
-    (those differences must be below 2^24), else -1."""
-    if _array_of(arr, types.int32) and isinstance(off, types.Integer) and isinstance(base, types.Integer):
-        def codegen(context, builder, sig, args):
-            v = builder.load(_lane_pointer(context, builder, sig.args[0], args[0], args[1], _VI8), align=4)
-            rel = builder.sitofp(builder.sub(v, _splat_i32(context, builder, args[2], sig.args[2])), _V8)
-            keep = builder.icmp_signed(">=", v, ir.Constant(_VI8, [0] * 8))
-            return builder.select(keep, rel, ir.Constant(_V8, [-1.0] * 8))
-        return vec8(arr, off, base), codegen
-    return None
-
-
-@intrinsic
 def vlanes(typingctx):
     """The lane numbers 0, 1, ..., 7 as floats."""
     def codegen(context, builder, sig, args):
@@ -410,3 +384,4 @@ for _v, _m in ((vec8, mask8), (vec16, mask16)):
         _overload_binary(_op, _vv_intrinsic(lambda b, x, y, _c=_cmp: b.fcmp_ordered(_c, x, y), result=MaskType),
                          _v, _v)
     _overload_binary(operator.and_, _mand, _m, _m)
+    _overload_binary(operator.or_, _mor, _m, _m)

@@ -52,8 +52,8 @@ class _Frame:
     autograd nodes that keep it form no reference cycle."""
 
     __slots__ = ("W", "H", "N", "ntx", "nty", "nw", "cam", "rows", "radii", "vis", "order", "perm", "tile_start", "ids",
-                 "slots", "spans", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha", "T",
-                 "accz", "last", "flags", "evals")
+                 "slots", "spans", "sched", "wstart", "colors_per_visible", "bg", "rgb", "depth_img", "alpha", "aux",
+                 "flags", "evals")
 
     @property
     def n_isect(self) -> int:
@@ -109,20 +109,22 @@ def _bin(fr: _Frame, colors: np.ndarray, colors_per_visible: bool) -> None:
     fr.sched, fr.wstart = K.make_schedule(np.diff(fr.tile_start), fr.nw)
 
 
-def _composite(fr: _Frame, bg: np.ndarray) -> None:
-    """Step 3: rgb [H,W,3] (+ (1 - alpha) bg), expected depth [H,W], alpha [H,W]."""
+def _composite(fr: _Frame, bg: np.ndarray, for_backward: bool = True) -> None:
+    """Step 3: rgb [H,W,3] (+ (1 - alpha) bg), expected depth [H,W], alpha [H,W]; and
+    for_backward the per-tile planes the backward starts from (raster_fwd's aux)."""
     H, W = fr.H, fr.W
     fr.bg = bg
     fr.rgb = A.empty((H, W, 3), np.float32)
     fr.depth_img = A.empty((H, W), np.float32)
     fr.alpha = A.empty((H, W), np.float32)
-    fr.T = A.empty((H, W), np.float32)
-    fr.accz = A.empty((H, W), np.float32)
-    fr.last = A.empty((H, W), np.int32)
+    ntiles = fr.ntx * fr.nty
+    # a tile's planes on whole cache lines (3 KiB each)
+    fr.aux = A.empty_lines((ntiles, K.NAUX * TILE_SIZE * TILE_SIZE), np.float32) if for_backward else \
+        np.zeros((0, 0), np.float32)
     fr.flags = A.zeros(fr.ids.shape[0], np.uint8)
-    evals = np.zeros(fr.ntx * fr.nty, np.int64)
+    evals = np.zeros(ntiles, np.int64)
     K.raster_fwd(fr.sched, fr.wstart, fr.tile_start, fr.ids, fr.spans, fr.rows, W, H, fr.ntx, bg, fr.rgb, fr.depth_img,
-                 fr.alpha, fr.T, fr.accz, fr.last, fr.flags, evals)
+                 fr.alpha, fr.aux, fr.flags, evals)
     fr.evals = evals  # per tile: the backward's schedule follows them (the list lengths do not)
 
 
@@ -199,14 +201,14 @@ class _Composite(torch.autograd.Function):
             # lengths; scheduled here, so that forward-only renders skip it
             sched, wstart = K.make_schedule(fr.evals, fr.nw)
             K.raster_bwd(sched, wstart, fr.tile_start, fr.ids, fr.slots, fr.spans, fr.rows, W, H, fr.ntx,
-                         fr.bg, fr.T, fr.accz, fr.last, fr.flags, v_rgb, v_depth, v_alpha, fr.vis,
+                         fr.bg, fr.aux, fr.flags, v_rgb, v_depth, v_alpha, fr.vis,
                          fr.colors_per_visible, g_xy, g_abs, g_geom, g_col)
         target = None if ctx.target is None else ctx.target()
         if target is not None:
             target.absgrad = torch.from_numpy(g_abs).unsqueeze(0)  # gsplat's absgrad, [1,N,2]
         g_bg = None
         if ctx.bg_grad:  # rgb = acc + T bg
-            g_bg = torch.from_numpy((v_rgb * fr.T[..., None]).sum((0, 1), dtype=np.float64).astype(np.float32))
+            g_bg = torch.from_numpy(K.background_grad(fr.aux, v_rgb, fr.ntx).astype(np.float32))
         f = torch.from_numpy
         return f(g_xy).view(ctx.xy_shape), f(g_geom), f(g_col), g_bg, None, None
 
@@ -249,7 +251,7 @@ def rasterize_cpu(
             col_t = gaussian_rgb(colors.index_select(0, vis_t), means.index_select(0, vis_t), Tcw, deg)
         col_np = _f32(col_t)
     _bin(fr, col_np, deg is not None)
-    _composite(fr, np.zeros(3, np.float32) if bg_t is None else _f32(bg_t))
+    _composite(fr, np.zeros(3, np.float32) if bg_t is None else _f32(bg_t), need_grad)
 
     rows_t = torch.from_numpy(fr.rows)  # read-only views below (the API's per-Gaussian outputs)
     if need_grad:

@@ -258,3 +258,21 @@ def test_loss_without_alpha_matches_reference():
         out[backend] = leaves(gs, c)
     for k, t in out["cpu"].items():
         assert_grad_close(t.grad, out["reference"][k].grad, k)
+
+
+@pytest.mark.parametrize("seed", (2, 13))
+def test_background_gradient_matches_reference(seed):
+    """dL/d background (rgb = acc + T bg) from the forward's per-tile transmittance planes,
+    on a scene with partial tiles at the right and bottom edges (seed 13: 70x37)."""
+    case = next(c for c in CASES if c["seed"] == seed)
+    g, cam = case_scene(case)
+    w = loss_weights(cam.height, cam.width, seed=seed)
+    grads = {}
+    for be, dt in (("reference", torch.float64), ("cpu", torch.float32)):
+        gs, c = clone_inputs(g, cam, dtype=dt)
+        bg = torch.tensor([0.1, 0.5, 0.9], dtype=dt, requires_grad=True)
+        r = rasterize(gs, c, backend=be, background=bg, mode=case.get("mode", "classic"))
+        scalar_loss(r, [t.to(dt) for t in w]).backward()
+        grads[be] = bg.grad
+    assert grads["reference"].abs().min() > 0  # some light passes every channel
+    assert_grad_close(grads["cpu"], grads["reference"], "background")

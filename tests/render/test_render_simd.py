@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from gsmap.render import _kernels as K
-from gsmap.render._simd import (vabs, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vload_index,
-                                vmax, vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore, vstore3,
-                                vstore_index, vsum, vsum8)
+from gsmap.render._simd import (vabs, vany, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vmax,
+                                vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore, vstore3, vsum,
+                                vsum8)
 
 
 def _lanewise_kernel(load, splat, n):
@@ -119,33 +119,45 @@ def test_vector_exp2_equals_the_scalar_one(seed):
 
 
 @numba.njit
-def _image_io(x, idx, base, rgb_out, idx_out, back):  # the compositing's image loads and stores
+def _image_io(x, rgb_out, back):  # the compositing's image loads and stores
     vstore3(rgb_out, 3, vload(x, 1), vload(x, 9), vload(x, 17))  # unaligned, as an [H,W,3] row
     r, g, b = vload3(rgb_out, 3)
     vstore(back, 0, r)
     vstore(back, 8, g)
     vstore(back, 16, b)
     vstore(back, 24, vlanes())
-    rel = vload(idx, 0)
-    vstore_index(idx_out, 1, rel, base)
-    vstore(back, 32, vload_index(idx_out, 1, base))
     return vmaxlane(vload(x, 5))
 
 
 def test_image_loads_and_stores():
     rng = np.random.default_rng(2)
     x = rng.uniform(-3, 3, 32).astype(np.float32)
-    rel = np.array([0, 5, -1, 17, 3, -1, 0, 2], np.float32)  # tile-relative indices, -1 none
-    base = 2_000_000_000  # near int32's top: added exactly, not in float32
     rgb_out = np.full(30, np.nan, np.float32)
-    idx_out = np.full(10, 7, np.int32)
-    back = np.zeros(40, np.float32)
-    m = _image_io(x, rel, base, rgb_out, idx_out, back)
+    back = np.zeros(32, np.float32)
+    m = _image_io(x, rgb_out, back)
     np.testing.assert_array_equal(rgb_out[3:27].reshape(8, 3), np.stack([x[1:9], x[9:17], x[17:25]], 1))
     assert np.isnan(rgb_out[:3]).all() and np.isnan(rgb_out[27:]).all()  # nothing written outside
     np.testing.assert_array_equal(back[:24].reshape(3, 8), np.stack([x[1:9], x[9:17], x[17:25]]))
     np.testing.assert_array_equal(back[24:32], np.arange(8))
-    np.testing.assert_array_equal(idx_out[1:9], np.where(rel >= 0, base + rel.astype(np.int64), -1))
-    assert idx_out[0] == 7 and idx_out[9] == 7
-    np.testing.assert_array_equal(back[32:40], rel)
     assert m == x[5:13].max()
+
+
+@numba.njit
+def _mask_or_any(x, y, t):
+    a, b = vload16(x, 0), vload16(y, 0)
+    m = (a > vsplat16(t)) | (b > vsplat16(t))
+    vstore(x, 16, vselect(m, vsplat16(1.0), vsplat16(0.0)))
+    return vany(m), vany(a > vsplat16(t)), vany((a > vsplat16(t)) & (b > vsplat16(t)))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_mask_or_and_any(seed):
+    rng = np.random.default_rng(seed)
+    x = np.zeros(32, np.float32)
+    x[:16] = rng.uniform(-1, 1, 16)
+    y = rng.uniform(-1, 1, 16).astype(np.float32)
+    for t in (-2.0, 0.5, 0.9, 2.0):
+        either, first, both = _mask_or_any(x, y, np.float32(t))
+        ma, mb = x[:16] > np.float32(t), y > np.float32(t)
+        np.testing.assert_array_equal(x[16:], (ma | mb).astype(np.float32))
+        assert (either, first, both) == ((ma | mb).any(), ma.any(), (ma & mb).any())
