@@ -47,7 +47,7 @@ from numba.core import cgutils
 from numba.core.extending import intrinsic
 
 from ._simd import (vabs, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vmax,
-                    vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore, vstore3,
+                    vmaxlane, vmin, vrint, vselect, vany, vsplat, vsplat16, vsplat_like, vstore, vstore3,
                     vsum, vsum8)
 from ._alloc import CACHE_LINE
 from ._vector_width import wide_vectors
@@ -149,11 +149,9 @@ def exp2_unclamped(t):
 
 
 @njit(inline="always")
-def vexp2_clamped(t):
-    """exp2_unclamped on the lanes (Vec8 or Vec16) of t clamped to [-126, 0], the same polynomial
-    and exponent bits: finite in every lane (the backward's skipped lanes are dropped by
-    selects, but a product with an infinite one would still make a NaN)."""
-    t = vmin(vmax(t, vsplat_like(T_LO, t)), vsplat_like(ZERO, t))
+def vexp2_unclamped(t):
+    """exp2_unclamped on the lanes (Vec8 or Vec16) of t: for loops whose selects drop every
+    lane outside [-126, 127] and never multiply one into a kept value."""
     r = vrint(t)
     x = t - r
     x2 = x * x
@@ -161,6 +159,14 @@ def vexp2_clamped(t):
     e4, e5, e6 = vsplat_like(E4, t), vsplat_like(E5, t), vsplat_like(E6, t)
     poly = (e0 + e1 * x) + x2 * ((e2 + e3 * x) + x2 * ((e4 + e5 * x) + x2 * e6))
     return poly * vexp2_int(r)
+
+
+@njit(inline="always")
+def vexp2_clamped(t):
+    """exp2_unclamped on the lanes (Vec8 or Vec16) of t clamped to [-126, 0], the same polynomial
+    and exponent bits: finite in every lane (the backward's skipped lanes are dropped by
+    selects, but a product with an infinite one would still make a NaN)."""
+    return vexp2_unclamped(vmin(vmax(t, vsplat_like(T_LO, t)), vsplat_like(ZERO, t)))
 
 
 # --------------------------------------------------------------------------- projection
@@ -1194,7 +1200,10 @@ def raster_fwd(tlist, wstart, tile_start, ids, spans, rows, W, H, ntx, bg, out_r
     outs = (out_rgb.reshape(3 * npx), out_depth.reshape(npx), out_alpha.reshape(npx))
     aflat = aux.reshape(aux.size)
     for w in prange(nw):
-        st = _empty_lines(NPF * TS * TS, np.float32)
+        # finite values past the last plane: a two-row step there reads (masked) lanes
+        st = _empty_lines(NPF * TS * TS + ST_PAD, np.float32)
+        for q in range(ST_PAD):
+            st[NPF * TS * TS + q] = ZERO
         alive = np.empty(2 * TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
@@ -1261,6 +1270,9 @@ def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, aux, out_fla
             nalive += c
     nev = 0
     k1 = tile_start[t + 1]
+    z16, one16, thr16, amax16 = vsplat16(ZERO), vsplat16(ONE), vsplat16(LOG2_ALPHA_THR), vsplat16(ALPHA_MAX)
+    tmin16 = vsplat16(T_MIN)
+    lrow = vlane_rows16()
     for k in range(k0, k1):
         if nalive <= 0:
             break
@@ -1279,6 +1291,10 @@ def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, aux, out_fla
         cg = rows[gi, P_G]
         cb = rows[gi, P_BL]
         kf = np.float32(k - k0)
+        mxv, myv = vsplat16(mx), vsplat16(my)
+        A2v, B2v, C2v, lov = vsplat16(A2), vsplat16(B2), vsplat16(C2), vsplat16(lo)
+        crv, cgv, cbv, czv = vsplat16(cr), vsplat16(cg), vsplat16(cb), vsplat16(cz)
+        kfv = vsplat16(kf)
         sp = spans[k]
         flags = 0
         for hh in range(2):
@@ -1289,34 +1305,39 @@ def _tile_fwd(t, tile_start, ids, spans, rows, W, H, ntx, bg, outs, aux, out_fla
                 ra1 -= 1
             if ra1 < ra0:
                 continue
-            pa = np.uint64(128 * hh + 8 * ra0)
-            pb = np.uint64(128 * hh + 8 * ra1 + 8)
-            nev += np.int64(pb - pa)
-            nst = False  # any pixel stopped / composited in the run (or-reductions: cheaper than counts)
-            ncomp = False
-            for p in range(pa, pb):
-                dx = mx - st[F_PX + p]
-                dy = my - st[F_PY + p]
-                tn = A2 * dx * dx + C2 * dy * dy + B2 * dx * dy  # -log2(e) power
-                tl = tn + lo  # log2(alpha) before the clamp at 0.99
+            nev += 8 * (ra1 - ra0 + 1)
+            # 16 pixels (two half rows) a step; the second half row of the last step may lie
+            # past the run (masked: its state is stored back unchanged).  One loop with a
+            # fixed step, no vector loop and remainder loop for the loop vectoriser to choose
+            # between at each run
+            ra1v = vsplat16(ra1)
+            stopm = compm = z16 < z16  # the lanes where a pixel stopped / composited in the run
+            for r in range(ra0, ra1 + 1, 2):
+                p = np.uint64(128 * hh + 8 * r)
+                dx = mxv - vload16(st, F_PX + p)
+                dy = myv - vload16(st, F_PY + p)
+                tn = A2v * dx * dx + C2v * dy * dy + B2v * dx * dy  # -log2(e) power
+                tl = tn + lov  # log2(alpha) before the clamp at 0.99
                 # the selects below drop every value computed for an invalid pixel, so the
                 # exponential needs no clamping (tl >= log2(1/255) bounds it where it counts)
-                a = min(ALPHA_MAX, exp2_unclamped(tl))
-                Tp = st[F_T + p]
-                nT = Tp * (ONE - a)
-                valid = (tn <= ZERO) & (tl >= LOG2_ALPHA_THR) & (Tp > ZERO)
-                comp = valid & (nT > T_MIN)
-                stop = valid & (nT <= T_MIN)
-                w = (a * Tp) if comp else ZERO
-                st[F_R + p] += w * cr
-                st[F_G + p] += w * cg
-                st[F_B + p] += w * cb
-                st[F_Z + p] += w * cz
+                a = vmin(amax16, vexp2_unclamped(tl))
+                Tp = vload16(st, F_T + p)
+                nT = Tp * (one16 - a)
+                valid = (vsplat16(r) + lrow <= ra1v) & (tn <= z16) & (tl >= thr16) & (Tp > z16)
+                comp = valid & (nT > tmin16)
+                stop = valid & (nT <= tmin16)
+                w = vselect(comp, a * Tp, z16)
+                vstore(st, F_R + p, vload16(st, F_R + p) + w * crv)
+                vstore(st, F_G + p, vload16(st, F_G + p) + w * cgv)
+                vstore(st, F_B + p, vload16(st, F_B + p) + w * cbv)
+                vstore(st, F_Z + p, vload16(st, F_Z + p) + w * czv)
                 # composited: nT; stopped here: -Tp (finished); otherwise unchanged
-                st[F_T + p] = nT if comp else (-Tp if stop else Tp)
-                st[F_L + p] = kf if comp else st[F_L + p]
-                nst |= stop
-                ncomp |= comp
+                vstore(st, F_T + p, vselect(comp, nT, vselect(stop, z16 - Tp, Tp)))
+                vstore(st, F_L + p, vselect(comp, kfv, vload16(st, F_L + p)))
+                stopm = stopm | stop
+                compm = compm | comp
+            nst = vany(stopm)
+            ncomp = vany(compm)
             if ncomp:
                 flags |= 1 << hh
             if nst:  # some pixels finished: recount the run's half rows (rare)
