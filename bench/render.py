@@ -291,27 +291,44 @@ def fastest_chunk(g: Gaussians, cam, tries: int) -> tuple[int, dict]:
 def baseline_ratio(g: Gaussians, cam, reps: int, chunk_tries: int = 2) -> dict:
     """PyTorch tile baseline (at its fastest chunk size, chosen in this run) vs the cpu
     backend on one scene, fwd+bwd of the same loss.  The runs alternate (one baseline run,
-    then three of ours) so that a change of the machine's load hits both; medians of each."""
+    then three of ours) so that a change of the machine's load hits both; medians of each:
+    the headline ``speedup``.
+
+    Each side's first run after the other's is cold (the other's gigabytes through the
+    caches, idle cores), which costs our 15-50 ms step 10-50 % and the baseline's seconds
+    little, although a training loop never sees it.  So each round also times a second
+    baseline run right after the first and a fourth run of ours: ``warm`` is the ratio
+    of the medians of the runs that follow one of their own (baseline: the second of the
+    round; ours: the second to the fourth), beside the headline, which is unchanged."""
     chunk, chunk_ms = fastest_chunk(g, cam, chunk_tries)
     fb, fc = fwd_bwd_fn(g, cam, "torch_tiles", chunk_tiles=chunk), fwd_bwd_fn(g, cam, "cpu")
     fb()
     fc()
-    tb, tc = [], []
+    tb, tc, tb_warm, tc_warm = [], [], [], []
     load0 = list(os.getloadavg())
     for _ in range(reps):
-        t0 = time.perf_counter()
-        fb()
-        tb.append(time.perf_counter() - t0)
-        for _ in range(3):
+        for dst in (tb, tb_warm):
+            t0 = time.perf_counter()
+            fb()
+            dst.append(time.perf_counter() - t0)
+        for i in range(4):
             t0 = time.perf_counter()
             fc()
-            tc.append(time.perf_counter() - t0)
+            dt = time.perf_counter() - t0
+            if i < 3:
+                tc.append(dt)
+            if i > 0:
+                tc_warm.append(dt)
     with torch.no_grad():  # same answer?
         rgb_b, _, _ = torch_tile_rasterize(g, cam, chunk)
         r_c = render_rgbd(g, cam, backend="cpu")
     mb, mc = float(np.median(tb)) * 1e3, float(np.median(tc)) * 1e3
+    wb, wc = float(np.median(tb_warm)) * 1e3, float(np.median(tc_warm)) * 1e3
     return {"scene": f"{cam.width}x{cam.height}, {len(g)} Gaussians, forward+backward",
             "speedup": round(mb / mc, 1), "torch_tiles_ms": round(mb, 1), "cpu_ms": round(mc, 1),
+            "warm": {"speedup": round(wb / wc, 1), "torch_tiles_ms": round(wb, 1), "cpu_ms": round(wc, 1),
+                     "torch_tiles_runs_ms": [round(t * 1e3, 1) for t in tb_warm],
+                     "cpu_runs_ms": [round(t * 1e3, 1) for t in tc_warm]},
             "torch_tiles_chunk_tiles": chunk, "torch_tiles_best_ms_by_chunk_tiles": chunk_ms,
             "torch_tiles_runs_ms": [round(t * 1e3, 1) for t in tb], "cpu_runs_ms": [round(t * 1e3, 1) for t in tc],
             "max_abs_rgb_diff": float((rgb_b - r_c.rgb).abs().max()),
@@ -465,12 +482,16 @@ def main(argv=None):
             runs[key] = baseline_ratio(gb, cb, 1 if q else max(5, reps), 1 if (q or nb > 50_000) else 2)
             print(f"[render bench] {key}: torch tiles (chunks of {runs[key]['torch_tiles_chunk_tiles']} tiles) "
                   f"{runs[key]['torch_tiles_ms']:.0f} ms vs cpu "
-                  f"{runs[key]['cpu_ms']:.1f} ms: x{runs[key]['speedup']}", file=sys.stderr)
+                  f"{runs[key]['cpu_ms']:.1f} ms: x{runs[key]['speedup']} (warm x{runs[key]['warm']['speedup']})",
+                  file=sys.stderr)
         head = next(iter(runs))
         res["speedup_vs_torch_tiles"] = runs[head]["speedup"]
         res["speedup_vs_torch_tiles_config"] = runs[head]["scene"]
         res["speedup_vs_torch_tiles_by_config"] = {k: v["speedup"] for k, v in runs.items()}
         res["speedup_vs_torch_tiles_min"] = min(v["speedup"] for v in runs.values())
+        # the same rounds, each side timed only after a run of its own (baseline_ratio)
+        res["speedup_vs_torch_tiles_warm"] = runs[head]["warm"]["speedup"]
+        res["speedup_vs_torch_tiles_warm_by_config"] = {k: v["warm"]["speedup"] for k, v in runs.items()}
         res["torch_tiles_baseline"] = runs[head]
         res["torch_tiles_baseline_by_config"] = runs
 
