@@ -1212,9 +1212,9 @@ def raster_fwd(tlist, wstart, tile_start, ids, spans, rows, W, H, ntx, bg, out_r
 
 
 # What the forward keeps of a tile for the backward: three of its scratch planes, copied
-# whole (a tile's 3 KiB, on whole cache lines) instead of scattered into [H,W] images (each
-# half row a partial line shared with the next tile, its read-for-ownership a miss: the three
-# images' stores were a twelfth of the forward).
+# whole (a tile's 3 KiB, on whole cache lines) and read back in the same order, no [H,W]
+# images for them and none at all for a forward-only render.  (Their stores are about a
+# fifteenth of the forward either way: what costs is the bytes, not the layout.)
 NAUX = 3
 A_T, A_Z, A_L = [np.uint64(256 * i) for i in range(NAUX)]
 
@@ -1487,7 +1487,7 @@ def background_grad(aux, v_rgb, ntx):
     return g
 
 
-ST_PAD = 16  # floats after the backward's scratch planes (a Vec16 step's second half row at the last row)
+ST_PAD = 16  # floats after the compositing's scratch planes (a Vec16 step's second half row at the last row)
 NPB = 9  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y.  SF = S . dL/dfeat
 #   - T_final dL/dalpha, S the colour and depth composited behind the current Gaussian: dL/dfeat is fixed
 #   per pixel, so the dot product is accumulated instead of S's four channels
