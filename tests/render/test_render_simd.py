@@ -119,6 +119,26 @@ def test_vector_exp2_equals_the_scalar_one(seed):
 
 
 @numba.njit
+def _exp2_unclamped_both(t, out):
+    vstore(out, 0, K.vexp2_unclamped(vload16(t, 0)))
+    for i in range(16):
+        out[16 + i] = K.exp2_unclamped(t[i])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_unclamped_vector_exp2_equals_the_scalar_one_in_range(seed):
+    """The forward's exponential: the scalar polynomial and exponent bits in every lane (to the
+    ulp that fused multiply-adds may change), for the compositing's range (log2 alpha from
+    log2(1/255) to 0) and well beyond it."""
+    t = np.random.default_rng(seed).uniform(-120.0, 120.0, 16).astype(np.float32)
+    t[:4] = [0.0, -8.0, K.LOG2_ALPHA_THR, -0.5]
+    out = np.zeros(32, np.float32)
+    _exp2_unclamped_both(t, out)
+    np.testing.assert_allclose(out[:16], out[16:], rtol=1.2e-7, atol=0)
+    np.testing.assert_allclose(out[:16], np.exp2(t.astype(np.float64)), rtol=2e-7)
+
+
+@numba.njit
 def _image_io(x, rgb_out, back):  # the compositing's image loads and stores
     vstore3(rgb_out, 3, vload(x, 1), vload(x, 9), vload(x, 17))  # unaligned, as an [H,W,3] row
     r, g, b = vload3(rgb_out, 3)
