@@ -136,8 +136,9 @@ def _prefetch_row3_w(typingctx, arr, w, i):
 
 @njit(inline="always")
 def exp2_unclamped(t):
-    """2^t in float32 for t in [-126, 127] (relative error ~1e-7), branch-free so that loops
-    over pixels vectorise; outside that range a meaningless (possibly non-finite) value.
+    """2^t in float32 for t in [-126, 127] (relative error ~1e-7), branch-free; outside that
+    range a meaningless (possibly non-finite) value.  The scalar definition of the compositing
+    loops' vector exponentials (vexp2_unclamped, vexp2_clamped; tests compare them).
     2^t = 2^r 2^x with r = rint(t) (exponent bits) and x = t - r in [-1/2, 1/2]
     (polynomial, evaluated as Estrin's scheme: its dependency chain is shorter than
     Horner's, and the compositing loops wait on this chain)."""
@@ -989,8 +990,9 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
     for j in prange(n):
         perm[j] = vis[order[j]]
     # each Gaussian's record, in visible order: rows read in memory order in blocks of BV; its
-    # tile box and the spans of its first 2x2 tiles computed branch-free over a block (reading
-    # the rows there, gathers, beat copying them into the scratch first: 50k 1.3x).  Each worker
+    # tile box and the spans of its first 2x2 tiles computed branch-free over a block (LLVM
+    # leaves the loop scalar, the rows' bounds through vis unknown to it; copying them into a
+    # scratch first makes it 8 lanes wide but the binning no faster, session 17).  Each worker
     # writes its own blocks: a scatter to depth ranks had both cores write the same cache lines
     # (as had the ranks' scatter: 0.25 ms of a 2.3 ms binning, 83 us in one thread)
     recv = np.empty((n, NREC), np.uint16)
@@ -1002,7 +1004,7 @@ def bin_gaussians(vis, order, rows, radii, colors, colors_per_visible, W, H, ntx
         sb = np.empty(NREC * BV, np.float32)
         k0 = blk * BV
         nb = min(BV, n - k0)
-        for j in range(nb):  # vectorised
+        for j in range(nb):
             u = np.uint64(j)
             i = vis[k0 + j]
             c0, c1, r0, r1 = _pixel_box(rows, i, fW1, fH1)
@@ -1180,6 +1182,20 @@ def _empty_lines(n, dtype):
     return raw[off:off + n]
 
 
+ST_PAD = 16  # floats after the compositing's scratch planes (a Vec16 step's second half row at the last row)
+
+
+@njit(inline="always")
+def _padded_scratch(nplanes):
+    """A compositing worker's scratch: nplanes planes of a tile's 256 floats on cache lines,
+    then ST_PAD zeros, so that a 16-lane step at the last plane's last half row reads finite
+    (masked) lanes past it."""
+    st = _empty_lines(nplanes * TS * TS + ST_PAD, np.float32)
+    for q in range(ST_PAD):
+        st[nplanes * TS * TS + q] = ZERO
+    return st
+
+
 @njit(parallel=True, **_OPTS)
 def raster_fwd(tlist, wstart, tile_start, ids, spans, rows, W, H, ntx, bg, out_rgb, out_depth, out_alpha, aux,
                out_flags, tile_evals):
@@ -1200,10 +1216,7 @@ def raster_fwd(tlist, wstart, tile_start, ids, spans, rows, W, H, ntx, bg, out_r
     outs = (out_rgb.reshape(3 * npx), out_depth.reshape(npx), out_alpha.reshape(npx))
     aflat = aux.reshape(aux.size)
     for w in prange(nw):
-        # finite values past the last plane: a two-row step there reads (masked) lanes
-        st = _empty_lines(NPF * TS * TS + ST_PAD, np.float32)
-        for q in range(ST_PAD):
-            st[NPF * TS * TS + q] = ZERO
+        st = _padded_scratch(NPF)
         alive = np.empty(2 * TS, np.int64)
         for j in range(wstart[w], wstart[w + 1]):
             t = tlist[j]
@@ -1415,7 +1428,8 @@ def _zero_raster_grads(g_xy, g_abs, g_geom, g_col, col_rows, a, b):
 
 
 @njit(parallel=True, **_OPTS)
-def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg, aux, out_flags, v_rgb, v_depth, v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
+def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg, aux, out_flags, v_rgb, v_depth,
+               v_alpha, vis, colors_per_visible, g_xy, g_abs, g_geom, g_col):
     """Back-to-front gradient pass from dL/d(rgb [H,W,3], depth [H,W], alpha [H,W]);
     v_alpha [0,0] when the loss did not use alpha (nothing to zero and read per pixel);
     aux the forward's per-tile planes (raster_fwd).
@@ -1438,11 +1452,7 @@ def raster_bwd(tlist, wstart, tile_start, ids, slots, spans, rows, W, H, ntx, bg
     ins = (aux.reshape(aux.size), v_rgb.reshape(3 * npx), v_depth.reshape(npx), v_alpha.reshape(v_alpha.size))
     for w in prange(nw):
         buf[w] = 0.0  # each worker zeroes (and first-touches) its own partial sums
-        # zeros past the last plane: a two-row step there reads (masked) lanes that must stay
-        # finite (0 times them must be 0)
-        st = _empty_lines(NPB * TS * TS + ST_PAD, np.float32)
-        for q in range(ST_PAD):
-            st[NPB * TS * TS + q] = ZERO
+        st = _padded_scratch(NPB)  # (the masked lanes' 0 times them must stay 0)
         rowlast = np.empty(2 * TS, np.float32)
         for j in range(wstart[w], wstart[w + 1]):
             _tile_bwd(tlist[j], tile_start, ids, slots, spans, rows, W, H, ntx, bg, ins, out_flags, g_abs, st, buf,
@@ -1487,7 +1497,6 @@ def background_grad(aux, v_rgb, ntx):
     return g
 
 
-ST_PAD = 16  # floats after the compositing's scratch planes (a Vec16 step's second half row at the last row)
 NPB = 9  # backward planes: T (running), last, SF, dL/dfeat r g b z, pixel x, y.  SF = S . dL/dfeat
 #   - T_final dL/dalpha, S the colour and depth composited behind the current Gaussian: dL/dfeat is fixed
 #   per pixel, so the dot product is accumulated instead of S's four channels

@@ -15,8 +15,9 @@ The compositing kernels also move their tiles' pixel state to and from the image
 ``Vec8``/``Vec16`` values come from ``vload``/``vload16``, ``vsplat``/``vsplat16`` or
 ``vsplat_like``; ``+ - * /`` act on two of one width, comparisons give a ``Mask8``/``Mask16``
 (``&`` and ``|`` combine masks, ``vany`` asks whether any lane is set), ``vselect(mask, a, b)``
-picks per lane; ``vfold`` adds a Vec16's two halves into a Vec8.  Arithmetic carries LLVM's reassoc/contract/nsz flags (as the scalar
-kernels' fastmath), so products and sums fuse into FMAs.  Loads and stores are unaligned
+picks per lane; ``vfold`` adds a Vec16's two halves into a Vec8.  Arithmetic carries LLVM's
+reassoc/contract/nsz flags (as the scalar kernels' fastmath), so products and sums fuse into
+FMAs.  Loads and stores are unaligned
 (the scratch planes are 4-byte aligned arrays) and unchecked: ``arr[off:off+n]`` must lie
 inside the array.
 """
