@@ -9,6 +9,14 @@ from numba import njit
 from gsmap.render import _vector_width as VW
 
 
+def _target_cpu() -> str:
+    """numba's target CPU name (NUMBA_CPU_NAME when set, else the host's)."""
+    import llvmlite.binding as llvm
+    from numba.core import config
+
+    return config.CPU_NAME or llvm.get_host_cpu_name()
+
+
 def test_decision_follows_the_cpu_features():
     assert VW._has_wide_vectors("+avx2,+avx512f,+avx512vbmi2,+fma")
     assert not VW._has_wide_vectors("+avx2,+avx512f,-avx512vbmi2,+fma")  # Skylake-SP / Cascade Lake
@@ -44,4 +52,7 @@ def test_wide_loop_compiles_as_asked_and_computes_the_same():
     if not VW.WIDE_VECTORS:
         pytest.skip("the target has no AVX-512F + VBMI2: the attribute is not applied")
     assert "zmm" in asm[True]
-    assert "zmm" not in asm[False]  # LLVM's default on this CPU: 256-bit
+    # without the attribute the loop gets LLVM's default width for the CPU: 512-bit on AMD's
+    # Zen 4 and Zen 5 (no 256-bit preference in their tuning), 256-bit on Intel's AVX-512 CPUs
+    default_is_512 = _target_cpu() in ("znver4", "znver5")
+    assert ("zmm" in asm[False]) == default_is_512
