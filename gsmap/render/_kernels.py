@@ -46,7 +46,7 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.core.extending import intrinsic
 
-from ._simd import (vabs, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vmax,
+from ._simd import (scalar_only, vabs, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vmax,
                     vmaxlane, vmin, vrint, vselect, vany, vsplat, vsplat16, vsplat_like, vstore, vstore3,
                     vsum, vsum8)
 from ._alloc import CACHE_LINE
@@ -249,7 +249,8 @@ NPP = 23
 
 @njit(inline="always")
 def _gather_inputs(sc, j, i, means, quats, scales, opac):
-    """Lane j of the input planes from Gaussian i."""
+    """Lane j of the input planes from Gaussian i (one load at a time: see scalar_only)."""
+    i = scalar_only(i)
     sc[G_M0 * BV + j] = means[i, 0]
     sc[G_M1 * BV + j] = means[i, 1]
     sc[G_M2 * BV + j] = means[i, 2]

@@ -386,3 +386,18 @@ for _v, _m in ((vec8, mask8), (vec16, mask16)):
                          _v, _v)
     _overload_binary(operator.and_, _mand, _m, _m)
     _overload_binary(operator.or_, _mor, _m, _m)
+
+
+@intrinsic
+def scalar_only(typingctx, x):
+    """x, through an empty inline-asm statement that LLVM cannot look into: a loop that
+    computes it is not vectorised.  For loops of indexed loads (``a[idx[j], c]``) that LLVM
+    would make AVX-512 gathers, one load per lane: on AMD's Zen 5 the gathers took 1.8x
+    the time of the same loads one by one (session 18)."""
+    if isinstance(x, (types.Integer, types.Float)):
+        def codegen(context, builder, sig, args):
+            ty = context.get_value_type(sig.args[0])
+            reg = "x" if isinstance(sig.args[0], types.Float) else "r"
+            return builder.asm(ir.FunctionType(ty, [ty]), "", f"={reg},0", [args[0]], side_effect=False)
+        return x(x), codegen
+    return None
