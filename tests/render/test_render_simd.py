@@ -5,9 +5,13 @@ import numpy as np
 import pytest
 
 from gsmap.render import _kernels as K
-from gsmap.render._simd import (vabs, vany, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3, vload16, vmax,
-                                vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore, vstore3, vsum,
-                                vsum8)
+from gsmap.render import rasterize, render_rgbd
+from gsmap.render._simd import (scalar_only, vabs, vany, vexp2_int, vfold, vlane_rows16, vlanes, vload, vload3,
+                                vload16, vmax, vmaxlane, vmin, vrint, vselect, vsplat, vsplat16, vsplat_like, vstore,
+                                vstore3, vsum, vsum8)
+from gsmap.render.scenes import edge_case_scene
+
+from render_helpers import clone_inputs
 
 
 def _lanewise_kernel(load, splat, n):
@@ -181,3 +185,43 @@ def test_mask_or_and_any(seed):
         ma, mb = x[:16] > np.float32(t), y > np.float32(t)
         np.testing.assert_array_equal(x[16:], (ma | mb).astype(np.float32))
         assert (either, first, both) == ((ma | mb).any(), ma.any(), (ma & mb).any())
+
+
+def test_scalar_only_returns_its_value():
+    @numba.njit(cache=False)
+    def through(x, y):
+        return scalar_only(x), scalar_only(y)
+
+    assert through(np.int64(-7), np.float32(1.5)) == (-7, np.float32(1.5))
+    assert through(2**40 + 3, -0.25) == (2**40 + 3, -0.25)
+
+    @numba.njit(cache=False)
+    def indexed(a, idx, out):  # out[j] = 2 a[idx[j], 1] + 1
+        for j in range(idx.shape[0]):
+            out[j] = np.float32(2.0) * a[scalar_only(idx[j]), 1] + np.float32(1.0)
+
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((500, 3)).astype(np.float32)
+    idx = rng.integers(0, 500, 1001)
+    out = np.empty(idx.shape[0], np.float32)
+    indexed(a, idx, out)
+    np.testing.assert_array_equal(out, np.float32(2.0) * a[idx, 1] + np.float32(1.0))
+
+
+def test_projection_kernels_load_their_inputs_without_gathers():
+    """The projection and its VJP read each Gaussian's inputs through scalar_only: without it
+    LLVM makes those loads AVX-512 gathers here (11 in project_nograd, 19 in project_bwd on
+    Zen 5), which were 1.8x slower than one load per lane. On a CPU without gathers the test
+    holds trivially."""
+    g, cam = edge_case_scene(0)
+    gs, c = clone_inputs(g, cam)
+    r = rasterize(gs, c, backend="cpu")
+    (r.rgb.sum() + r.depth.sum()).backward()
+    render_rgbd(g, cam, backend="cpu")  # the no-grad path: project_nograd
+    for kernel in (K.project_nograd, K.project_bwd):
+        assert kernel.signatures, kernel.__name__
+        opts = {k: v for k, v in kernel.targetoptions.items() if k != "nopython"}
+        fresh = numba.njit(kernel.py_func, **{**opts, "cache": False})  # cached code has no asm
+        fresh.compile(kernel.signatures[0])
+        asm = fresh.inspect_asm(fresh.signatures[0]).lower()
+        assert "gather" not in asm, f"{kernel.__name__}: {asm.count('gather')} gather instructions"
