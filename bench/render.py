@@ -247,6 +247,31 @@ def forward_stats(g, cam, reps):
     }
 
 
+def thread_speedup(g: Gaussians, cam, rounds: int) -> dict:
+    """The forward on 1 thread against all of numba's threads, in alternating rounds (one
+    call each after an untimed one): the machine's speed drifts by 1.5x within seconds
+    here, which two blocks of runs one after the other took for a thread effect.  The
+    headline is the median of the rounds' ratios."""
+    n0 = numba.get_num_threads()
+    times = {1: [], n0: []}
+    try:
+        for _ in range(rounds):
+            for nt in (1, n0):
+                numba.set_num_threads(nt)
+                render_rgbd(g, cam, backend="cpu")
+                t0 = time.perf_counter()
+                render_rgbd(g, cam, backend="cpu")
+                times[nt].append(time.perf_counter() - t0)
+    finally:
+        numba.set_num_threads(n0)
+    ratios = [a / b for a, b in zip(times[1], times[n0])]
+    return {"forward_ms_1_thread": round(float(np.median(times[1])) * 1e3, 1),
+            f"forward_ms_{n0}_threads": round(float(np.median(times[n0])) * 1e3, 1),
+            "speedup": round(float(np.median(ratios)), 2),
+            "speedup_p25_p75": [round(float(q), 2) for q in np.percentile(ratios, [25, 75])],
+            "rounds": rounds, "method": "alternating rounds, median of the per-round ratios"}
+
+
 def stage_breakdown(g: Gaussians, cam, reps: int) -> dict:
     """Median wall ms per call of each numba stage of a fwd+bwd step, and the rest
     (Python, torch autograd, the loss) as the difference to the whole step."""
@@ -441,13 +466,8 @@ def main(argv=None):
     res["forward_detail_1242x375_1m"] = f1m
 
     # threads
-    n0 = numba.get_num_threads()
-    numba.set_num_threads(1)
-    t1 = forward_stats(scenes[N300], full, reps)["ms"]
-    numba.set_num_threads(n0)
-    t2 = forward_stats(scenes[N300], full, reps)["ms"]
-    res["thread_speedup"] = {"forward_ms_1_thread": t1, f"forward_ms_{n0}_threads": t2,
-                             "speedup": round(t1 / t2, 2), "scene": f"1242x375, {N300} Gaussians"}
+    res["thread_speedup"] = thread_speedup(scenes[N300], full, 2 * reps)
+    res["thread_speedup"]["scene"] = f"1242x375, {N300} Gaussians"
 
     # scaling
     sc = {"forward_ms_vs_n_1242x375": {}, "forward_ms_vs_resolution_300k": {}, "fwdbwd_ms_vs_n_621x188": {}}
