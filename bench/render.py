@@ -249,8 +249,8 @@ def forward_stats(g, cam, reps):
 
 def thread_speedup(g: Gaussians, cam, rounds: int) -> dict:
     """The forward on 1 thread against all of numba's threads, in alternating rounds (one
-    call each after an untimed one): the machine's speed drifts by 1.5x within seconds
-    here, which two blocks of runs one after the other took for a thread effect.  The
+    call each after an untimed one): the machine's speed drifts by up to 2x within
+    seconds here, which two blocks of runs one after the other took for a thread effect.  The
     headline is the median of the rounds' ratios."""
     n0 = numba.get_num_threads()
     times = {1: [], n0: []}

@@ -3,8 +3,9 @@
 LLVM's tuning for Intel's AVX-512 CPUs prefers 256-bit vectors (on the first of them 512-bit
 code lowered the clock), so numba's auto-vectorised loops use eight float32 or four float64
 lanes even where the cores run two 512-bit FMA units (AMD's Zen 4 and Zen 5 have no such
-preference in LLVM's tuning: there the attribute asks for what LLVM does anyway).  ``wide_vectors()``, called at the top
-of a kernel (or of a ``prange`` body), gives the function being compiled LLVM's
+preference in LLVM's tuning: there the attribute asks for what LLVM does anyway).
+``wide_vectors()``, called at the top of a kernel (or of a ``prange`` body), gives the
+function being compiled LLVM's
 ``"prefer-vector-width"="512"`` and ``"min-legal-vector-width"="512"`` attributes, so that its
 loops vectorise 16 float32 / 8 float64 lanes wide; the lanes compute what they computed
 before (bit for bit: no reassociation changes in those loops).
